@@ -1,0 +1,84 @@
+"""``bsdf-bench``: the command-line entry point.
+
+Subcommands live in ``bsdf_instrument/cli/cmd_*.py``; each module defines ``NAME``, ``HELP``,
+``add_arguments(parser)`` and ``run(args) -> int``. They are discovered here, so adding a command
+touches no other file. Command modules import their heavy dependencies inside ``run``.
+
+Errors: a bad option or a :class:`~drivers.errors.ConfigurationError` exits 2 with one line on
+stderr; any other :class:`~drivers.errors.BenchError` exits 1 with one line; ``--debug`` shows the
+traceback. Ctrl-C exits 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+from collections.abc import Sequence
+from types import ModuleType
+from typing import NoReturn
+
+from bsdf_instrument import __version__
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse that reports a usage error as one line (no usage dump) and exits 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _commands() -> dict[str, ModuleType]:
+    import bsdf_instrument.cli as pkg
+
+    found: dict[str, ModuleType] = {}
+    for info in pkgutil.iter_modules(pkg.__path__):
+        if info.name.startswith("cmd_"):
+            mod = importlib.import_module(f"bsdf_instrument.cli.{info.name}")
+            found[mod.NAME] = mod
+    return dict(sorted(found.items()))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = OneLineParser(
+        prog="bsdf-bench",
+        description="Control a robot-arm BSDF test bench, its simulators and its twin.",
+    )
+    parser.add_argument("--version", action="version", version=f"bsdf-bench {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
+    for name, mod in _commands().items():
+        p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from drivers.errors import BenchError, ConfigurationError
+
+    parser = build_parser()
+    args = parser.parse_args(list(argv) if argv is not None else None)
+    if not getattr(args, "_run", None):
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except ConfigurationError as exc:
+        if args.debug:
+            raise
+        print(f"bsdf-bench {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except BenchError as exc:
+        if args.debug:
+            raise
+        print(f"bsdf-bench {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"bsdf-bench {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

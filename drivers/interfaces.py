@@ -1,0 +1,322 @@
+"""The four instrument roles of the bench, as small verb-shaped interfaces, and their values.
+
+A back end (real, pyvisa-sim, emulator or twin) subclasses one role and implements its abstract
+methods. Everything crossing these interfaces is SI: metres, radians, amperes, seconds. Values are
+frozen dataclasses. Every back end of a role passes the same conformance suite
+(``tests/conformance/``).
+
+The common base :class:`Instrument` gives ``connect`` / ``close`` / ``identify`` / ``status`` and
+context-manager use. Drivers serialise access to the wire with one lock per instrument.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
+
+# --- values ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Identity:
+    """Who answered: vendor, model, serial number, firmware."""
+
+    vendor: str
+    model: str
+    serial: str = ""
+    firmware: str = ""
+
+    def __str__(self) -> str:
+        parts = [self.vendor, self.model, self.serial, self.firmware]
+        return ", ".join(p for p in parts if p)
+
+
+@dataclass(frozen=True)
+class InstrumentStatus:
+    """A role-independent status summary: ``ok`` False means the instrument needs attention."""
+
+    ok: bool
+    state: str
+    detail: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class TrackerPoint:
+    """One stationary tracker measurement of a reflector, in the tracker frame.
+
+    ``xyz`` and ``std`` in metres; ``time`` in seconds of the driver's clock.
+    """
+
+    target: str
+    xyz: NDArray[np.float64]
+    std: NDArray[np.float64]
+    time: float
+
+
+@dataclass(frozen=True, eq=False)
+class Pose:
+    """Pose of the robot flange frame S2 in the robot base frame S1.
+
+    ``rotation`` is a 3x3 matrix whose columns are S2's axes in S1; ``translation`` is S2's origin
+    in S1, metres. Controllers' own conventions (UR rotation vector, KUKA ABC, ...) are converted
+    at the driver boundary.
+    """
+
+    rotation: NDArray[np.float64]
+    translation: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        r = np.asarray(self.rotation, dtype=float)
+        t = np.asarray(self.translation, dtype=float)
+        if r.shape != (3, 3) or t.shape != (3,):
+            raise ValueError(f"Pose needs a 3x3 rotation and a 3-vector, got {r.shape}, {t.shape}")
+        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(t))):
+            raise ValueError("Pose has non-finite values")
+        object.__setattr__(self, "rotation", r)
+        object.__setattr__(self, "translation", t)
+
+    @classmethod
+    def from_rotvec(cls, rotvec: ArrayLike, translation: ArrayLike) -> Pose:
+        return cls(Rotation.from_rotvec(np.asarray(rotvec, float)).as_matrix(), translation)
+
+    @classmethod
+    def identity(cls) -> Pose:
+        return cls(np.eye(3), np.zeros(3))
+
+    @property
+    def rotvec(self) -> NDArray[np.float64]:
+        return Rotation.from_matrix(self.rotation).as_rotvec()
+
+    def distance_to(self, other: Pose) -> tuple[float, float]:
+        """(translation distance in m, geodesic rotation angle in rad) between two poses."""
+        dt = float(np.linalg.norm(self.translation - other.translation))
+        rel = Rotation.from_matrix(self.rotation.T @ other.rotation)
+        return dt, float(rel.magnitude())
+
+
+@dataclass(frozen=True)
+class RadiometerReading:
+    """Mean and standard deviation of ``n`` current samples (amperes).
+
+    ``overflow`` is True when any sample was out of range (the driver raises
+    :class:`~drivers.errors.RadiometerOverflow` unless asked to return it). ``range_a`` is the
+    range used (None = auto-range).
+    """
+
+    mean: float
+    std: float
+    n: int
+    overflow: bool
+    time: float
+    range_a: float | None = None
+
+
+# --- roles ----------------------------------------------------------------------------------
+
+
+class Instrument(ABC):
+    """Common base: a named instrument at an address, connected once, closed once.
+
+    Subclasses set ``role`` and implement ``_connect``, ``_close``, ``identify`` and ``status``.
+    ``connect`` identifies the instrument (an unidentified instrument is not connected).
+    """
+
+    role: ClassVar[str] = "instrument"
+
+    def __init__(self, name: str, address: str) -> None:
+        self.name = name
+        self.address = address
+        self.lock = threading.RLock()
+        self._identity: Identity | None = None
+
+    # lifecycle
+    def connect(self) -> Identity:
+        with self.lock:
+            self._connect()
+            self._identity = self.identify()
+            return self._identity
+
+    def close(self) -> None:
+        with self.lock:
+            self._close()
+            self._identity = None
+
+    @property
+    def connected(self) -> bool:
+        return self._identity is not None
+
+    def __enter__(self) -> Instrument:
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @abstractmethod
+    def _connect(self) -> None: ...
+
+    @abstractmethod
+    def _close(self) -> None: ...
+
+    @abstractmethod
+    def identify(self) -> Identity: ...
+
+    @abstractmethod
+    def status(self) -> InstrumentStatus: ...
+
+    def safe(self) -> None:  # noqa: B027 - optional hook, a no-op by default
+        """Leave the instrument safe (stop motion, zero check...). Must not raise on a dead link."""
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(name={self.name!r}, address={self.address!r})"
+
+
+class LaserTracker(Instrument):
+    """Measures reflector (SMR) positions in the tracker frame."""
+
+    role: ClassVar[str] = "tracker"
+
+    @abstractmethod
+    def initialise(self) -> None:
+        """Bring the tracker to a state where it can measure (units, coordinate system, init)."""
+
+    @abstractmethod
+    def measure(self, target: str, near: ArrayLike | None = None) -> TrackerPoint:
+        """Measure one reflector, pointing the beam at ``near`` (its approximate position, m).
+
+        Raises :class:`~drivers.errors.BeamBroken` if the beam is lost; no partial result is kept.
+        """
+
+    def measure_many(
+        self, targets: Sequence[tuple[str, ArrayLike | None]]
+    ) -> list[TrackerPoint]:
+        """Measure several reflectors in turn."""
+        return [self.measure(name, near) for name, near in targets]
+
+    @abstractmethod
+    def beam_locked(self) -> bool:
+        """True when the tracker has a reflector in its beam."""
+
+    @abstractmethod
+    def stop(self) -> None:
+        """Stop a measurement in progress."""
+
+    def safe(self) -> None:
+        with contextlib.suppress(Exception):  # leaving safe must not raise
+            self.stop()
+
+
+class RobotController(Instrument):
+    """Moves the flange frame S2 to a pose in the base frame S1."""
+
+    role: ClassVar[str] = "robot"
+
+    @abstractmethod
+    def power_on(self) -> None:
+        """Power the arm and release the brakes; returns when it is ready to move."""
+
+    @abstractmethod
+    def move_to(
+        self,
+        pose: Pose,
+        *,
+        speed: float | None = None,
+        acceleration: float | None = None,
+        timeout: float | None = None,
+    ) -> Pose:
+        """Move linearly to ``pose``; return the settled actual pose.
+
+        ``speed`` m/s and ``acceleration`` m/s² of the tool; returns once the pose has settled
+        within tolerance, raises :class:`~drivers.errors.MotionTimeout` after ``timeout`` s and
+        :class:`~drivers.errors.ProtectiveStop` if a safety stop happens.
+        """
+
+    @abstractmethod
+    def current_pose(self) -> Pose: ...
+
+    @abstractmethod
+    def is_moving(self) -> bool: ...
+
+    @abstractmethod
+    def stop(self) -> None:
+        """Decelerate and stop now."""
+
+    @abstractmethod
+    def fault(self) -> str | None:
+        """None when the robot can move, else the controller's fault/safety state name."""
+
+    @abstractmethod
+    def reset_fault(self) -> None:
+        """Clear a protective stop after the operator made the cell safe."""
+
+    def safe(self) -> None:
+        with contextlib.suppress(Exception):
+            self.stop()
+
+
+class RotationStage(Instrument):
+    """The detector block's rotary axis (angle β, radians)."""
+
+    role: ClassVar[str] = "stage"
+
+    @abstractmethod
+    def home(self) -> None: ...
+
+    @abstractmethod
+    def move_to(self, angle: float, *, wait: bool = True, timeout: float | None = None) -> float:
+        """Move to ``angle`` rad; with ``wait`` return the settled position, else the target."""
+
+    @abstractmethod
+    def position(self) -> float: ...
+
+    @abstractmethod
+    def is_moving(self) -> bool: ...
+
+    @abstractmethod
+    def wait(self, timeout: float | None = None) -> float:
+        """Block until motion is done; return the position."""
+
+    @abstractmethod
+    def stop(self) -> None: ...
+
+    @abstractmethod
+    def errors(self) -> list[str]:
+        """Read and clear the controller's error buffer; empty when there is none."""
+
+    def safe(self) -> None:
+        with contextlib.suppress(Exception):
+            self.stop()
+
+
+class Radiometer(Instrument):
+    """Reads the detector current (amperes)."""
+
+    role: ClassVar[str] = "radiometer"
+
+    @abstractmethod
+    def configure(self, *, range_a: float | None = None, nplc: float | None = None) -> None:
+        """Set the current range (None = auto-range) and the integration time in line cycles."""
+
+    @abstractmethod
+    def zero_correct(self) -> None:
+        """Acquire and enable the zero correction (input zero-checked meanwhile)."""
+
+    @abstractmethod
+    def read(self, n: int = 1) -> RadiometerReading:
+        """Take ``n`` readings; raise :class:`~drivers.errors.RadiometerOverflow` on overflow."""
+
+
+ROLES: dict[str, type[Instrument]] = {
+    "tracker": LaserTracker,
+    "robot": RobotController,
+    "stage": RotationStage,
+    "radiometer": Radiometer,
+}
