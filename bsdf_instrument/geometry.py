@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from bsdf_instrument.frames import Frame
+
 Vec = NDArray[np.float64]
 Mat = NDArray[np.float64]
 
@@ -35,38 +37,6 @@ def _arr(x: object, shape: tuple[int, ...], what: str) -> NDArray[np.float64]:
     if not np.all(np.isfinite(a)):
         raise ValueError(f"{what}: non-finite value in {a.tolist()}")
     return a
-
-
-@dataclass(frozen=True, eq=False)
-class RigidTransform:
-    """A rotation (3x3, columns = child axes in the parent) and a translation (m, in the parent)."""
-
-    rotation: Mat
-    translation: Vec
-
-    def __post_init__(self) -> None:
-        r = _arr(self.rotation, (3, 3), "rotation")
-        if not np.allclose(r.T @ r, np.eye(3), atol=1e-9) or np.linalg.det(r) < 0:
-            raise ValueError("rotation is not a proper orthonormal matrix")
-        object.__setattr__(self, "rotation", r)
-        object.__setattr__(self, "translation", _arr(self.translation, (3,), "translation"))
-
-    @classmethod
-    def identity(cls) -> RigidTransform:
-        return cls(np.eye(3), np.zeros(3))
-
-    def apply(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Child coordinates → parent coordinates, for (...,3) points."""
-        return np.asarray(points, float) @ self.rotation.T + self.translation
-
-    def compose(self, child: RigidTransform) -> RigidTransform:
-        """``self`` ∘ ``child``: child expressed in self's child frame → in self's parent."""
-        return RigidTransform(self.rotation @ child.rotation,
-                              self.rotation @ child.translation + self.translation)
-
-    def inverse(self) -> RigidTransform:
-        rt = self.rotation.T
-        return RigidTransform(rt, -rt @ self.translation)
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,10 +81,10 @@ class BenchGeometry:
     """
 
     layouts: dict[str, SmrLayout]
-    s0_in_tracker: RigidTransform
-    s1_in_s0: RigidTransform
-    tool: RigidTransform
-    home: RigidTransform
+    s0_in_tracker: Frame  # name "S0", parent "T"
+    s1_in_s0: Frame  # name "S1", parent "S0"
+    tool: Frame  # name "S3", parent "S2"
+    home: Frame  # name "S2", parent "S1"
     detector_smr: str
     detector_smr_radius_m: float
     detector_centre_s0: Vec
@@ -124,6 +94,13 @@ class BenchGeometry:
     extras: dict[str, object] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        for attr, name, parent in (("s0_in_tracker", "S0", "T"), ("s1_in_s0", "S1", "S0"),
+                                   ("tool", "S3", "S2"), ("home", "S2", "S1")):
+            f = getattr(self, attr)
+            if (f.name, f.parent) != (name, parent):
+                raise ValueError(
+                    f"{attr} must place {name} in {parent}, got {f.name} in {f.parent}"
+                )
         for frame in ("S0", "S1", "S3"):
             if frame not in self.layouts:
                 raise ValueError(f"bench geometry needs an SMR layout for {frame}")
@@ -139,20 +116,23 @@ class BenchGeometry:
             raise ValueError("characterisation_betas needs at least 3 stage angles")
         object.__setattr__(self, "characterisation_betas", betas)
 
-    def nominal_in_tracker(self, frame: str, s3_pose_s0: RigidTransform | None = None) -> Vec:
-        """Approximate tracker coordinates of a frame's SMRs (for pointing the beam)."""
+    def nominal_in_tracker(self, frame: str, s3_in_s0: Frame | None = None) -> Vec:
+        """Approximate tracker coordinates of a frame's SMRs (for pointing the beam).
+
+        ``s3_in_s0`` is where S3 is expected (after a move); by default its home placement.
+        """
         layout = self.layouts[frame]
         if frame == "S0":
-            to_s0 = RigidTransform.identity()
-        elif frame == "S1":
-            to_s0 = self.s1_in_s0
-        elif frame == "S3":
-            to_s0 = s3_pose_s0 or self.s1_in_s0.compose(self.home).compose(self.tool)
+            return self.s0_in_tracker.to_parent(layout.coords)
+        if frame == "S1":
+            placed = self.s1_in_s0
         elif frame == "S2":
-            to_s0 = self.s1_in_s0.compose(self.home)
+            placed = self.s1_in_s0.compose(self.home)
+        elif frame == "S3":
+            placed = s3_in_s0 or self.s1_in_s0.compose(self.home).compose(self.tool)
         else:
             raise KeyError(f"unknown frame {frame!r}")
-        return self.s0_in_tracker.compose(to_s0).apply(layout.coords)
+        return self.s0_in_tracker.compose(placed).to_parent(layout.coords)
 
 
 @dataclass(frozen=True)
