@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 from collections.abc import Callable
 
@@ -53,7 +54,14 @@ def _field_angle(text: str) -> float:
     return value
 
 
+# argparse only takes "-1" or "-.5" as a negative number, so "--tracker-error -1e-5" would be
+# reported as a missing argument instead of naming the bad value; accept exponents too.
+_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    if hasattr(parser, "_negative_number_matcher"):
+        parser._negative_number_matcher = _NEGATIVE_NUMBER
     metres = _positive("length in metres")
     parser.add_argument("--tracker-error", type=metres, default=10e-6, metavar="A",
                         help="laser-tracker SMR position error A, m (default 10e-6)")
