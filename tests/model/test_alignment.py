@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -188,3 +189,26 @@ def test_correction_with_absolute_orientations() -> None:
     R_corr, _ = al.correction_from_measurement(R @ H, E @ R @ H, np.zeros(3), np.zeros(3),
                                                home_rotation=H)
     np.testing.assert_allclose(E @ (R @ R_corr), R, atol=1e-12)
+
+
+def test_iterated_fine_control_converges_on_a_pose_dependent_error() -> None:
+    # A robot whose orientation error (~390") depends smoothly on the commanded pose: each
+    # iteration of eq. 16 with the measured R_corr shrinks the residual.
+    def robot(R_cmd: np.ndarray) -> np.ndarray:
+        w = Rotation.from_matrix(R_cmd).as_rotvec()
+        err = np.radians(390 / 3600) * np.array([np.sin(w[0]), np.cos(w[1]), 0.5 * np.sin(w[2])])
+        return Rotation.from_rotvec(err).as_matrix() @ R_cmd
+
+    rng = np.random.default_rng(10)
+    v_inc, v_obs = al.field_vectors(1.2, 0.3, 0.9, 2.5)
+    R_true = Rotation.random(rng=rng).as_matrix()
+    R = al.two_rotation_alignment(v_inc, v_obs, R_true @ v_inc, R_true @ v_obs)
+    R_cmd = R
+    errors = []
+    for _ in range(4):
+        R_meas = robot(R_cmd)
+        errors.append(geodesic_angle(R_meas, R))
+        R_corr, _ = al.correction_from_measurement(R, R_meas, np.zeros(3), np.zeros(3))
+        R_cmd, _ = al.fine_control(R_cmd, R_corr, np.zeros(3), np.zeros(3))
+    assert errors[0] > math.radians(100 / 3600)
+    assert all(b < 0.1 * a for a, b in itertools.pairwise(errors))

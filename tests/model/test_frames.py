@@ -190,3 +190,19 @@ def test_circle_residuals_measure_distance_to_circle() -> None:
     assert fit.residuals.shape == (12,)
     assert int(np.argmax(fit.residuals)) == 3
     assert axis_tilts(np.eye(3), np.eye(3)).shape == (3,)
+
+
+def test_fit_frame_agrees_with_scipy_align_vectors_and_its_sensitivity() -> None:
+    rng = np.random.default_rng(12)
+    nominal = rng.normal(scale=0.3, size=(6, 3))
+    true = _random_frame(rng, "S2", "S1")
+    measured = true.to_parent(nominal) + rng.normal(scale=20e-6, size=(6, 3))
+    fit = fr.fit_frame(nominal, measured, 20e-6, "S2", "S1")
+    ref, _, sens = Rotation.align_vectors(measured - measured.mean(0), nominal - nominal.mean(0),
+                                          return_sensitivity=True)
+    np.testing.assert_allclose(fit.frame.rotation, ref.as_matrix(), atol=1e-12)
+    # Same first-order formula; scipy linearises on the noisy cross-covariance, we on the nominal
+    # layout, so they differ at the order of noise/size (1e-4 here).
+    np.testing.assert_allclose(fit.covariance, sens * 20e-6**2, rtol=1e-3)
+    np.testing.assert_allclose(fit.residuals, measured - fit.frame.to_parent(nominal))
+    assert fit.rms_m == pytest.approx(np.sqrt(np.mean(np.sum(fit.residuals**2, axis=1))))
