@@ -1,0 +1,686 @@
+"""emScon TPI packets (Leica AT4xx over TCP 700): enums, struct layouts, pack and unpack.
+
+The wire format is the C structs of Leica's ``ES_C_API_Def.h`` (TPI/SDK 3.6, AT4xx extract) with
+``#pragma pack(4)``, little-endian. Every C ``long``/``enum``/``ES_BOOL`` is 4 bytes, so the
+formats below use ``i``/``I`` with ``<`` (standard sizes, no padding), never native ``l``. With pack
+(4) and these member orders no struct needs padding, so the ``<`` sizes equal the C ``sizeof``.
+
+Every packet starts with ``PacketHeaderT {int32 lPacketSize; uint32 type}``; ``lPacketSize`` is
+the whole packet, header included. Sources: MuffinSpawn/Leica ``Include/ES_C_API_Def.h`` and
+``Include/Enum.h``; sizes cross-checked with the CESAPI numbers in protocols.md §1.1.
+
+This module does no I/O. Both the driver and the emulator use it; malformed input raises
+:class:`PacketError` (a ``ValueError``), which the driver turns into ``ProtocolError``.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+from enum import IntEnum, IntFlag
+from typing import Any
+
+# --- enums (values from ES_C_API_Def.h / Enum.h) --------------------------------------------
+
+
+class DataType(IntEnum):
+    COMMAND = 0
+    ERROR = 1
+    SINGLE_MEAS_RESULT = 2
+    NIVEL_RESULT = 6
+    REFLECTOR_POS_RESULT = 7
+    SYSTEM_STATUS_CHANGE = 8
+    SINGLE_MEAS_RESULT2 = 9
+
+
+class Command(IntEnum):
+    GET_SYSTEM_STATUS = 1
+    GET_TRACKER_STATUS = 2
+    SET_UNITS = 5
+    GET_UNITS = 6
+    INITIALIZE = 7
+    SET_MEASUREMENT_MODE = 24
+    SET_COORDINATE_SYSTEM_TYPE = 26
+    SET_STATIONARY_MODE_PARAMS = 28
+    GET_STATIONARY_MODE_PARAMS = 29
+    START_MEASUREMENT = 49
+    STOP_MEASUREMENT = 52
+    GO_POSITION = 55
+    FIND_REFLECTOR = 63
+    UNKNOWN = 64
+    GET_MEASUREMENT_STATUS_INFO = 122
+    CLEAR_COMMAND_QUEUE = 130
+    GET_TRACKER_INFO = 132
+
+
+class ResultStatus(IntEnum):
+    """ES_ResultStatus (a selection; unknown codes are kept as plain ints)."""
+
+    ALL_OK = 0
+    SERVER_BUSY = 1
+    NOT_IMPLEMENTED = 2
+    WRONG_PARAMETER = 3
+    WRONG_PARAMETER1 = 4
+    PARAMETER1_OUT_OF_RANGE_NOK = 12
+    NO_TP_FOUND = 26
+    NO_ADM = 30
+    USAGE_CONFLICT = 35
+    UNKNOWN = 36
+    NO_TRACKER_CONNECTED = 38
+    TRACKER_NOT_INITIALIZED = 39
+    NO_VALID_ADM_COMPENSATION = 10002
+    MEASUREMENT_STATUS_NOT_READY = 10004
+    ADM_STARTUP_BUSY = 10005
+    NO_ATR = 10007
+    NO_STATIONARY_RESULT = 10009
+    SENSOR_NOT_LEVELED = 10010
+    MULTI_CONNECTIONS_NOT_ALLOWED = 10011
+    SENSOR_NOT_WARMED_UP = 10012
+    SENSOR_NOT_STABLE = 10013
+    SYSTEM_NOT_READY_FOR_MEASUREMENT = 10014
+    COMMUNICATION_WITH_SENSOR_FAILED = 10015
+    NOT_LEVELED_FOR_INITIALIZATION = 10019
+
+
+#: Result statuses that mean "no reflector in the beam" (beam broken / target lost).
+#: [U] Which of these a real AT4xx returns for a beam broken during StartMeasurement is not in
+#: any public source we found (protocols.md §1.1, §7); all three candidates map to BeamBroken.
+#: This is the one place to change if the TPI reference manual says otherwise.
+BEAM_BROKEN_STATUSES: frozenset[int] = frozenset(
+    {
+        ResultStatus.MEASUREMENT_STATUS_NOT_READY,
+        ResultStatus.NO_STATIONARY_RESULT,
+        ResultStatus.SYSTEM_NOT_READY_FOR_MEASUREMENT,
+    }
+)
+
+
+class SystemStatusChange(IntEnum):
+    UNITS_CHANGED = 6
+    COORDINATE_SYSTEM_TYPE_CHANGED = 12
+    MEASUREMENT_MODE_CHANGED = 17
+    STATIONARY_MODE_PARAMS_CHANGED = 18
+    MEAS_STATUS_NOT_READY = 25
+    MEAS_STATUS_BUSY = 26
+    MEAS_STATUS_READY = 27
+    IS_FACE1 = 30
+    IS_FACE2 = 31
+    INITIALIZATION_STATUS_CHANGED = 151
+    SERVER_CLOSING = 998
+    SERVER_STARTED = 999
+
+
+class LengthUnit(IntEnum):
+    METER = 0
+    MILLIMETER = 1
+    MICRON = 2
+    FOOT = 3
+    YARD = 4
+    INCH = 5
+
+
+class AngleUnit(IntEnum):
+    RADIAN = 0
+    DEGREE = 1
+    GON = 2
+
+
+class TemperatureUnit(IntEnum):
+    CELSIUS = 0
+    FAHRENHEIT = 1
+
+
+class PressureUnit(IntEnum):
+    MBAR = 0
+    HPASCAL = 1
+    KPASCAL = 2
+    MMHG = 3
+    PSI = 4
+    INH2O = 5
+    INHG = 6
+
+
+class HumidityUnit(IntEnum):
+    RH = 0
+
+
+class CoordinateSystemType(IntEnum):
+    RHR = 0
+    LHRX = 1
+    LHRY = 2
+    LHRZ = 3
+    CCW = 4
+    CCC = 5
+    SCW = 6
+    SCC = 7
+
+
+class MeasMode(IntEnum):
+    STATIONARY = 0
+
+
+class TrackerStatus(IntEnum):
+    NOT_READY = 0
+    BUSY = 1
+    READY = 2
+
+
+class TrackerProcessorStatus(IntEnum):
+    NO_TP_FOUND = 0
+    TP_FOUND = 1
+    BOOTED = 3
+    COMPENSATION_SET = 4
+    INITIALIZED = 5
+
+
+class MeasurementStatusInfo(IntFlag):
+    TRACKER_FOUND = 1
+    TRACKER_COMPENSATION_FOUND = 2
+    ADM_FOUND = 4
+    ADM_COMPENSATION_FOUND = 8
+    REFLECTOR_FOUND = 2048
+    IN_FACE1 = 4096
+    SENSOR_BATTERY_MOUNTED = 16384
+    NIVEL_IN_WORKING_RANGE = 32768
+    INITIALIZED = 65536
+
+
+class ClearCommandQueueType(IntEnum):
+    CLEAR_OWN_ONLY = 0
+    CLEAR_ALL = 1
+
+
+class LTSensorType(IntEnum):
+    UNDEFINED = 0
+    AT401 = 70
+    NO_SENSOR = 99
+
+
+def status_name(code: int) -> str:
+    """``ES_RS_<Name>`` for a known status, else the number."""
+    try:
+        name = ResultStatus(code).name
+        return "ES_RS_" + "".join(w.capitalize() for w in name.split("_"))
+    except ValueError:
+        return f"status {code}"
+
+
+# --- unit conversion (SI <-> wire units) -----------------------------------------------------
+
+#: metres per length unit
+METRES_PER_UNIT: dict[LengthUnit, float] = {
+    LengthUnit.METER: 1.0,
+    LengthUnit.MILLIMETER: 1e-3,
+    LengthUnit.MICRON: 1e-6,
+    LengthUnit.FOOT: 0.3048,
+    LengthUnit.YARD: 0.9144,
+    LengthUnit.INCH: 0.0254,
+}
+
+#: radians per angle unit
+RADIANS_PER_UNIT: dict[AngleUnit, float] = {
+    AngleUnit.RADIAN: 1.0,
+    AngleUnit.DEGREE: math.pi / 180.0,
+    AngleUnit.GON: math.pi / 200.0,
+}
+
+#: wire units per mbar
+PRESSURE_PER_MBAR: dict[PressureUnit, float] = {
+    PressureUnit.MBAR: 1.0,
+    PressureUnit.HPASCAL: 1.0,
+    PressureUnit.KPASCAL: 0.1,
+    PressureUnit.MMHG: 0.750061683,
+    PressureUnit.PSI: 0.0145037738,
+    PressureUnit.INH2O: 0.401463078,
+    PressureUnit.INHG: 0.0295299831,
+}
+
+
+def celsius_to(unit: TemperatureUnit, celsius: float) -> float:
+    return celsius * 9.0 / 5.0 + 32.0 if unit == TemperatureUnit.FAHRENHEIT else celsius
+
+
+def to_celsius(unit: TemperatureUnit, value: float) -> float:
+    return (value - 32.0) * 5.0 / 9.0 if unit == TemperatureUnit.FAHRENHEIT else value
+
+
+# --- struct layouts --------------------------------------------------------------------------
+
+HEADER = struct.Struct("<iI")  # lPacketSize, type
+BASIC_COMMAND_CT = struct.Struct("<iII")  # header, command
+BASIC_COMMAND_RT = struct.Struct("<iIII")  # header, command, status
+ERROR_RESPONSE = struct.Struct("<iIII")  # header, command, status (type ES_DT_Error)
+SYSTEM_STATUS_CHANGE = struct.Struct("<iII")  # header, systemStatusChange
+RETURN_DATA = struct.Struct("<iII")  # header, status
+
+# command parameter blocks (after BasicCommandCT)
+UNITS_DATA = struct.Struct("<IIIII")  # len, ang, temp, press, hum
+ENUM_PARAM = struct.Struct("<I")  # coordSysType / measMode / clearQueueType
+STATIONARY_MODE_DATA = struct.Struct("<ii")  # lMeasTime [ms], bUseADM
+GO_POSITION_DATA = struct.Struct("<dddi")  # dVal1..3, bUseADM
+FIND_REFLECTOR_DATA = struct.Struct("<d")  # dAproxDistance
+
+# reply payload blocks (after BasicCommandRT)
+SYSTEM_STATUS_DATA = struct.Struct("<IIIIiiiIii")
+TRACKER_STATUS_DATA = struct.Struct("<I")
+MEAS_STATUS_INFO_DATA = struct.Struct("<Ii")
+# trackerType, cTrackerName[32] (UTF-16), serial, compensation id, 3 bools, nivel offset,
+# max/min distance, data rate, faces, Hz/Vt range, accuracy model, LCP firmware major/minor
+TRACKER_INFO_DATA = struct.Struct("<I64siiiiidddiiddIii")
+# SingleMeasResultT after ReturnDataT: measMode, bIsTryMode, 17 doubles
+SINGLE_MEAS_DATA = struct.Struct("<Ii17d")
+REFLECTOR_POS_DATA = struct.Struct("<ddd")
+
+#: Full packet sizes (C sizeof); tests assert them against CESAPI's numbers.
+SIZES: dict[str, int] = {
+    "PacketHeaderT": HEADER.size,
+    "BasicCommandCT": BASIC_COMMAND_CT.size,
+    "BasicCommandRT": BASIC_COMMAND_RT.size,
+    "ErrorResponseT": ERROR_RESPONSE.size,
+    "SystemStatusChangeT": SYSTEM_STATUS_CHANGE.size,
+    "SetUnitsCT": BASIC_COMMAND_CT.size + UNITS_DATA.size,
+    "GetUnitsRT": BASIC_COMMAND_RT.size + UNITS_DATA.size,
+    "SetCoordinateSystemTypeCT": BASIC_COMMAND_CT.size + ENUM_PARAM.size,
+    "SetMeasurementModeCT": BASIC_COMMAND_CT.size + ENUM_PARAM.size,
+    "SetStationaryModeParamsCT": BASIC_COMMAND_CT.size + STATIONARY_MODE_DATA.size,
+    "GetStationaryModeParamsRT": BASIC_COMMAND_RT.size + STATIONARY_MODE_DATA.size,
+    "GoPositionCT": BASIC_COMMAND_CT.size + GO_POSITION_DATA.size,
+    "FindReflectorCT": BASIC_COMMAND_CT.size + FIND_REFLECTOR_DATA.size,
+    "ClearCommandQueueCT": BASIC_COMMAND_CT.size + ENUM_PARAM.size,
+    "GetSystemStatusRT": BASIC_COMMAND_RT.size + SYSTEM_STATUS_DATA.size,
+    "GetTrackerStatusRT": BASIC_COMMAND_RT.size + TRACKER_STATUS_DATA.size,
+    "GetMeasurementStatusInfoRT": BASIC_COMMAND_RT.size + MEAS_STATUS_INFO_DATA.size,
+    "GetTrackerInfoRT": BASIC_COMMAND_RT.size + TRACKER_INFO_DATA.size,
+    "ReflectorPosResultT": RETURN_DATA.size + REFLECTOR_POS_DATA.size,
+    "SingleMeasResultT": RETURN_DATA.size + SINGLE_MEAS_DATA.size,
+}
+
+#: Request packet size per command (what a client sends, what the server expects).
+COMMAND_SIZES: dict[int, int] = {
+    Command.GET_SYSTEM_STATUS: BASIC_COMMAND_CT.size,
+    Command.GET_TRACKER_STATUS: BASIC_COMMAND_CT.size,
+    Command.SET_UNITS: SIZES["SetUnitsCT"],
+    Command.GET_UNITS: BASIC_COMMAND_CT.size,
+    Command.INITIALIZE: BASIC_COMMAND_CT.size,
+    Command.SET_MEASUREMENT_MODE: SIZES["SetMeasurementModeCT"],
+    Command.SET_COORDINATE_SYSTEM_TYPE: SIZES["SetCoordinateSystemTypeCT"],
+    Command.SET_STATIONARY_MODE_PARAMS: SIZES["SetStationaryModeParamsCT"],
+    Command.GET_STATIONARY_MODE_PARAMS: BASIC_COMMAND_CT.size,
+    Command.START_MEASUREMENT: BASIC_COMMAND_CT.size,
+    Command.STOP_MEASUREMENT: BASIC_COMMAND_CT.size,
+    Command.GO_POSITION: SIZES["GoPositionCT"],
+    Command.FIND_REFLECTOR: SIZES["FindReflectorCT"],
+    Command.GET_MEASUREMENT_STATUS_INFO: BASIC_COMMAND_CT.size,
+    Command.CLEAR_COMMAND_QUEUE: SIZES["ClearCommandQueueCT"],
+    Command.GET_TRACKER_INFO: BASIC_COMMAND_CT.size,
+}
+
+#: Reply packet size per command when the status is ES_RS_AllOK.
+REPLY_SIZES: dict[int, int] = {
+    **{int(c): BASIC_COMMAND_RT.size for c in COMMAND_SIZES},
+    Command.GET_SYSTEM_STATUS: SIZES["GetSystemStatusRT"],
+    Command.GET_TRACKER_STATUS: SIZES["GetTrackerStatusRT"],
+    Command.GET_UNITS: SIZES["GetUnitsRT"],
+    Command.GET_STATIONARY_MODE_PARAMS: SIZES["GetStationaryModeParamsRT"],
+    Command.GET_MEASUREMENT_STATUS_INFO: SIZES["GetMeasurementStatusInfoRT"],
+    Command.GET_TRACKER_INFO: SIZES["GetTrackerInfoRT"],
+}
+
+#: Largest packet either side accepts; anything bigger is a framing error.
+MAX_PACKET_SIZE = 4096
+
+
+class PacketError(ValueError):
+    """Bytes that are not a valid emScon packet (size, type, layout or value)."""
+
+
+# --- values ----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SystemUnits:
+    length: LengthUnit = LengthUnit.METER
+    angle: AngleUnit = AngleUnit.RADIAN
+    temperature: TemperatureUnit = TemperatureUnit.CELSIUS
+    pressure: PressureUnit = PressureUnit.MBAR
+    humidity: HumidityUnit = HumidityUnit.RH
+
+
+@dataclass(frozen=True)
+class CommandReply:
+    """A BasicCommandRT (type 0) and the payload after its 16 bytes."""
+
+    command: int
+    status: int
+    payload: bytes = b""
+
+
+@dataclass(frozen=True)
+class ErrorResponse:
+    """ErrorResponseT (type 1): an unsolicited error, e.g. a beam break."""
+
+    command: int
+    status: int
+
+
+@dataclass(frozen=True)
+class StatusChange:
+    """SystemStatusChangeT (type 8): an unsolicited event."""
+
+    event: int
+
+
+@dataclass(frozen=True)
+class SingleMeasResult:
+    """SingleMeasResultT (type 2), values in the current units and coordinate system type."""
+
+    status: int
+    meas_mode: int
+    is_try_mode: bool
+    values: tuple[float, float, float]
+    std: tuple[float, float, float]
+    std_total: float
+    pointing_error: tuple[float, float, float]
+    apriori_std: tuple[float, float, float]
+    apriori_std_total: float
+    temperature: float
+    pressure: float
+    humidity: float
+
+
+@dataclass(frozen=True)
+class OtherPacket:
+    """Any other packet type (reflector position, nivel, ...): kept raw."""
+
+    type: int
+    data: bytes
+
+
+Packet = CommandReply | ErrorResponse | StatusChange | SingleMeasResult | OtherPacket
+
+
+@dataclass(frozen=True)
+class SystemStatus:
+    last_result_status: int
+    tracker_processor_status: int
+    laser_status: int
+    adm_status: int
+    version: tuple[int, int, int]
+    weather_monitor_status: int
+    flags: int
+    serial_number: int
+
+
+@dataclass(frozen=True)
+class MeasurementStatus:
+    last_result_status: int
+    info: int
+
+    @property
+    def reflector_found(self) -> bool:
+        return bool(self.info & MeasurementStatusInfo.REFLECTOR_FOUND)
+
+
+@dataclass(frozen=True)
+class TrackerInfo:
+    tracker_type: int
+    name: str
+    serial_number: int
+    compensation_id: int
+    has_adm: bool
+    has_overview_camera: bool
+    has_nivel: bool
+    nivel_mount_offset: float
+    max_distance: float
+    min_distance: float
+    max_data_rate: int
+    number_of_faces: int
+    hz_angle_range: float
+    vt_angle_range: float
+    accuracy_model: int
+    lcp_firmware: tuple[int, int]
+
+
+# --- header ----------------------------------------------------------------------------------
+
+
+def pack_header(size: int, dtype: int) -> bytes:
+    return HEADER.pack(size, dtype)
+
+
+def unpack_header(data: bytes) -> tuple[int, int]:
+    """(lPacketSize, type) of an 8-byte header; checks the size is sane."""
+    if len(data) != HEADER.size:
+        raise PacketError(f"header must be {HEADER.size} bytes, got {len(data)}")
+    size, dtype = HEADER.unpack(data)
+    if size < HEADER.size or size > MAX_PACKET_SIZE:
+        raise PacketError(f"lPacketSize {size} outside {HEADER.size}..{MAX_PACKET_SIZE}")
+    return size, dtype
+
+
+# --- client -> server ------------------------------------------------------------------------
+
+
+def pack_command(command: int, params: bytes = b"") -> bytes:
+    """A command request: BasicCommandCT followed by its parameter block."""
+    size = BASIC_COMMAND_CT.size + len(params)
+    return BASIC_COMMAND_CT.pack(size, DataType.COMMAND, command) + params
+
+
+def pack_set_units(units: SystemUnits) -> bytes:
+    return pack_command(
+        Command.SET_UNITS,
+        UNITS_DATA.pack(units.length, units.angle, units.temperature, units.pressure,
+                        units.humidity),
+    )
+
+
+def pack_enum_command(command: int, value: int) -> bytes:
+    return pack_command(command, ENUM_PARAM.pack(value))
+
+
+def pack_set_stationary_mode_params(meas_time_ms: int, use_adm: bool) -> bytes:
+    return pack_command(
+        Command.SET_STATIONARY_MODE_PARAMS, STATIONARY_MODE_DATA.pack(meas_time_ms, int(use_adm))
+    )
+
+
+def pack_go_position(v1: float, v2: float, v3: float, use_adm: bool) -> bytes:
+    return pack_command(Command.GO_POSITION, GO_POSITION_DATA.pack(v1, v2, v3, int(use_adm)))
+
+
+def pack_find_reflector(approx_distance: float) -> bytes:
+    return pack_command(Command.FIND_REFLECTOR, FIND_REFLECTOR_DATA.pack(approx_distance))
+
+
+@dataclass(frozen=True)
+class CommandRequest:
+    """A decoded request (server side): the command code and its parameter bytes."""
+
+    command: int
+    params: bytes
+
+
+def unpack_command(packet: bytes) -> CommandRequest:
+    """Split a type-0 packet into command and parameters (sizes checked by the caller)."""
+    if len(packet) < BASIC_COMMAND_CT.size:
+        raise PacketError(f"command packet of {len(packet)} bytes is shorter than 12")
+    size, dtype, command = BASIC_COMMAND_CT.unpack_from(packet)
+    if dtype != DataType.COMMAND:
+        raise PacketError(f"expected a command packet (type 0), got type {dtype}")
+    if size != len(packet):
+        raise PacketError(f"lPacketSize {size} != {len(packet)} bytes received")
+    return CommandRequest(command, packet[BASIC_COMMAND_CT.size :])
+
+
+# --- server -> client ------------------------------------------------------------------------
+
+
+def pack_reply(command: int, status: int, payload: bytes = b"") -> bytes:
+    size = BASIC_COMMAND_RT.size + len(payload)
+    return BASIC_COMMAND_RT.pack(size, DataType.COMMAND, command, status) + payload
+
+
+def pack_error_response(command: int, status: int) -> bytes:
+    return ERROR_RESPONSE.pack(ERROR_RESPONSE.size, DataType.ERROR, command, status)
+
+
+def pack_status_change(event: int) -> bytes:
+    return SYSTEM_STATUS_CHANGE.pack(
+        SYSTEM_STATUS_CHANGE.size, DataType.SYSTEM_STATUS_CHANGE, event
+    )
+
+
+def pack_system_status(s: SystemStatus) -> bytes:
+    return SYSTEM_STATUS_DATA.pack(
+        s.last_result_status, s.tracker_processor_status, s.laser_status, s.adm_status,
+        *s.version, s.weather_monitor_status, s.flags, s.serial_number,
+    )
+
+
+def pack_measurement_status(m: MeasurementStatus) -> bytes:
+    return MEAS_STATUS_INFO_DATA.pack(m.last_result_status, m.info)
+
+
+def encode_utf16_name(name: str) -> bytes:
+    """A ``unsigned short[32]`` UNICODE string: UTF-16-LE, NUL padded, at most 31 chars."""
+    return name[:31].encode("utf-16-le").ljust(64, b"\0")
+
+
+def decode_utf16_name(raw: bytes) -> str:
+    text = raw.decode("utf-16-le", errors="replace")
+    return text.split("\0", 1)[0]
+
+
+def pack_tracker_info(t: TrackerInfo) -> bytes:
+    return TRACKER_INFO_DATA.pack(
+        t.tracker_type, encode_utf16_name(t.name), t.serial_number, t.compensation_id,
+        int(t.has_adm), int(t.has_overview_camera), int(t.has_nivel), t.nivel_mount_offset,
+        t.max_distance, t.min_distance, t.max_data_rate, t.number_of_faces, t.hz_angle_range,
+        t.vt_angle_range, t.accuracy_model, *t.lcp_firmware,
+    )
+
+
+def pack_single_meas_result(r: SingleMeasResult) -> bytes:
+    body = SINGLE_MEAS_DATA.pack(
+        r.meas_mode, int(r.is_try_mode), *r.values, *r.std, r.std_total, *r.pointing_error,
+        *r.apriori_std, r.apriori_std_total, r.temperature, r.pressure, r.humidity,
+    )
+    size = RETURN_DATA.size + len(body)
+    return RETURN_DATA.pack(size, DataType.SINGLE_MEAS_RESULT, r.status) + body
+
+
+# --- decoding replies (client side) ----------------------------------------------------------
+
+
+def unpack_packet(packet: bytes) -> Packet:
+    """Decode one whole server packet (header included) by its type."""
+    size, dtype = unpack_header(packet[: HEADER.size])
+    if size != len(packet):
+        raise PacketError(f"lPacketSize {size} != {len(packet)} bytes")
+    if dtype == DataType.COMMAND:
+        if size < BASIC_COMMAND_RT.size:
+            raise PacketError(f"command reply of {size} bytes is shorter than 16")
+        _, _, command, status = BASIC_COMMAND_RT.unpack_from(packet)
+        return CommandReply(command, status, packet[BASIC_COMMAND_RT.size :])
+    if dtype == DataType.ERROR:
+        _expect(size, ERROR_RESPONSE.size, "ErrorResponseT")
+        _, _, command, status = ERROR_RESPONSE.unpack(packet)
+        return ErrorResponse(command, status)
+    if dtype == DataType.SYSTEM_STATUS_CHANGE:
+        _expect(size, SYSTEM_STATUS_CHANGE.size, "SystemStatusChangeT")
+        return StatusChange(SYSTEM_STATUS_CHANGE.unpack(packet)[2])
+    if dtype == DataType.SINGLE_MEAS_RESULT:
+        _expect(size, SIZES["SingleMeasResultT"], "SingleMeasResultT")
+        return _unpack_single_meas(packet)
+    return OtherPacket(dtype, packet)
+
+
+def _expect(size: int, want: int, what: str) -> None:
+    if size != want:
+        raise PacketError(f"{what} must be {want} bytes, got {size}")
+
+
+def _unpack_single_meas(packet: bytes) -> SingleMeasResult:
+    status = RETURN_DATA.unpack_from(packet)[2]
+    f = SINGLE_MEAS_DATA.unpack_from(packet, RETURN_DATA.size)
+    d = f[2:]
+    return SingleMeasResult(
+        status=status,
+        meas_mode=f[0],
+        is_try_mode=bool(f[1]),
+        values=(d[0], d[1], d[2]),
+        std=(d[3], d[4], d[5]),
+        std_total=d[6],
+        pointing_error=(d[7], d[8], d[9]),
+        apriori_std=(d[10], d[11], d[12]),
+        apriori_std_total=d[13],
+        temperature=d[14],
+        pressure=d[15],
+        humidity=d[16],
+    )
+
+
+def _payload(reply: CommandReply, layout: struct.Struct, what: str) -> tuple[Any, ...]:
+    if len(reply.payload) != layout.size:
+        raise PacketError(
+            f"{what} payload must be {layout.size} bytes, got {len(reply.payload)}"
+        )
+    return layout.unpack(reply.payload)
+
+
+def unpack_system_status(reply: CommandReply) -> SystemStatus:
+    f = _payload(reply, SYSTEM_STATUS_DATA, "GetSystemStatusRT")
+    return SystemStatus(
+        last_result_status=int(f[0]),
+        tracker_processor_status=int(f[1]),
+        laser_status=int(f[2]),
+        adm_status=int(f[3]),
+        version=(int(f[4]), int(f[5]), int(f[6])),
+        weather_monitor_status=int(f[7]),
+        flags=int(f[8]),
+        serial_number=int(f[9]),
+    )
+
+
+def unpack_tracker_status(reply: CommandReply) -> int:
+    return int(_payload(reply, TRACKER_STATUS_DATA, "GetTrackerStatusRT")[0])
+
+
+def unpack_measurement_status(reply: CommandReply) -> MeasurementStatus:
+    f = _payload(reply, MEAS_STATUS_INFO_DATA, "GetMeasurementStatusInfoRT")
+    return MeasurementStatus(int(f[0]), int(f[1]))
+
+
+def unpack_units(reply: CommandReply) -> SystemUnits:
+    f = _payload(reply, UNITS_DATA, "GetUnitsRT")
+    try:
+        return SystemUnits(
+            LengthUnit(f[0]), AngleUnit(f[1]), TemperatureUnit(f[2]), PressureUnit(f[3]),
+            HumidityUnit(f[4]),
+        )
+    except ValueError as exc:
+        raise PacketError(f"unknown unit in GetUnitsRT: {f}") from exc
+
+
+def unpack_tracker_info(reply: CommandReply) -> TrackerInfo:
+    f = _payload(reply, TRACKER_INFO_DATA, "GetTrackerInfoRT")
+    return TrackerInfo(
+        tracker_type=int(f[0]),
+        name=decode_utf16_name(f[1]),
+        serial_number=int(f[2]),
+        compensation_id=int(f[3]),
+        has_adm=bool(f[4]),
+        has_overview_camera=bool(f[5]),
+        has_nivel=bool(f[6]),
+        nivel_mount_offset=float(f[7]),
+        max_distance=float(f[8]),
+        min_distance=float(f[9]),
+        max_data_rate=int(f[10]),
+        number_of_faces=int(f[11]),
+        hz_angle_range=float(f[12]),
+        vt_angle_range=float(f[13]),
+        accuracy_model=int(f[14]),
+        lcp_firmware=(int(f[15]), int(f[16])),
+    )
