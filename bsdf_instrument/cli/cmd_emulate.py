@@ -1,0 +1,51 @@
+"""``bsdf-bench emulate``: run the four protocol emulators until interrupted."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+
+NAME = "emulate"
+HELP = "run the tracker, robot, stage and radiometer protocol emulators on loopback"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to listen on (default loopback; another host must be asked for)")
+    p.add_argument("--port", action="append", metavar="ROLE=PORT",
+                   help="port of one emulator (0 = a free port); defaults are the vendors' own: "
+                        "tracker 700, robot 29999 (+3 URScript, +5 RTDE), stage 5001, "
+                        "radiometer 5025")
+    p.add_argument("--twin", metavar="PROFILE",
+                   help="back the emulators by the bench twin of this bench/profile file "
+                        "(rehearsal: the real drivers measure the simulated bench)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the twin (with --twin)")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON line {role: VISA address} once listening")
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim.emulators.runner import parse_ports, start_emulators
+
+    ports = parse_ports(args.port)
+    models = None
+    if args.twin:
+        from sim.twin.rehearsal import rehearsal_models, twin_from_profile
+
+        models = rehearsal_models(twin_from_profile(args.twin, seed=args.seed))
+    emus = start_emulators(host=args.host, ports=ports, models=models)
+    try:
+        if args.json:
+            print(json.dumps(emus.addresses), flush=True)
+        else:
+            for role, addr in emus.addresses.items():
+                print(f"{role:<11} {addr}", flush=True)
+            print("emulators running; Ctrl-C stops them", file=sys.stderr, flush=True)
+        threading.Event().wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        emus.stop()
+    return 0
