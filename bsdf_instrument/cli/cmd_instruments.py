@@ -1,0 +1,69 @@
+"""``bsdf-bench instruments``: connect to every instrument of a bench file and identify it."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+from typing import Any
+
+NAME = "instruments"
+HELP = "connect to each instrument of a bench file, identify it and print its status"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--bench", required=True, metavar="FILE",
+                   help="bench file (a path, or the name of a shipped one such as emulators)")
+    p.add_argument("--seed", type=int, default=0, help="twin seed for `sim` drivers")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def probe(role: str, spec: Any, context: Any) -> dict[str, Any]:
+    """Connect, identify, read the status and close one instrument; never raises BenchError."""
+    from drivers import registry
+    from drivers.errors import BenchError
+    from sim.resources import resolve_visa_library
+
+    row: dict[str, Any] = {"role": role, "driver": spec.driver, "address": spec.address}
+    options = dict(spec.options)
+    if "visa_library" in options:
+        options["visa_library"] = resolve_visa_library(str(options["visa_library"]))
+    inst = None
+    try:
+        inst = registry.create(role, spec.driver, name=role, address=spec.address,
+                               options=options, context=context)
+        identity = inst.connect()
+        status = inst.status()
+        row.update(ok=True, identity=str(identity), status=status.state,
+                   status_ok=status.ok, detail={k: str(v) for k, v in status.detail.items()})
+    except BenchError as exc:
+        row.update(ok=False, error=str(exc), error_type=type(exc).__name__)
+    finally:
+        if inst is not None:
+            with contextlib.suppress(BenchError):
+                inst.close()
+    return row
+
+
+def run(args: argparse.Namespace) -> int:
+    from bsdf_instrument.config import load_bench
+    from drivers.registry import DriverContext
+    from sim.resources import bench_path, resolve_visa_library
+
+    bench = load_bench(bench_path(args.bench))
+    context = DriverContext(visa_library=resolve_visa_library(bench.visa_library))
+    if any(spec.driver == "sim" for spec in bench.instruments.values()):
+        from sim.twin import build_twin  # the twin behind `sim` drivers
+
+        context.twin = build_twin(bench, seed=args.seed)
+        context.clock = context.twin.clock
+    rows = [probe(role, spec, context) for role, spec in bench.instruments.items()]
+    failed = [r for r in rows if not r["ok"]]
+    if args.json:
+        print(json.dumps({"bench": str(bench.path), "instruments": rows}))
+    else:
+        for r in rows:
+            state = r.get("identity", "") + (f"  [{r['status']}]" if r["ok"] else "")
+            line = state if r["ok"] else f"FAILED: {r['error']}"
+            print(f"{r['role']:<11} {r['driver']:<13} {r['address']:<40} {line}")
+    return 1 if failed else 0
