@@ -1,0 +1,256 @@
+"""URRobot transcripts: exact bytes out on all three links, canned replies in (fake transports)."""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import pytest
+
+from drivers.clock import ManualClock
+from drivers.errors import (
+    ConfigurationError,
+    InstrumentFault,
+    LimitViolation,
+    MotionError,
+    MotionTimeout,
+    ProtectiveStop,
+    ProtocolError,
+)
+from drivers.interfaces import Pose
+from drivers.registry import DriverContext, create
+from drivers.universal_robots.driver import RECIPE, URRobot
+from drivers.universal_robots.rtde import OUTPUT_TYPES, Recipe
+
+ADDRESS = "TCPIP0::10.0.0.5::29999::SOCKET"
+TYPES = tuple(OUTPUT_TYPES[n] for n in RECIPE)
+HOME = [0.3, -0.1, 0.4, 2.2, 2.2, 0.0]
+
+
+class FakeText:
+    """Dashboard/script link: ``replies`` maps a command to the list of its successive replies."""
+
+    def __init__(self, replies: dict[str, list[str]] | None = None, banner: str | None = None):
+        self.replies = {k: list(v) for k, v in (replies or {}).items()}
+        self.banner = banner
+        self.sent: list[str] = []
+        self.is_open = False
+
+    def open(self) -> None:
+        self.is_open = True
+
+    def close(self) -> None:
+        self.is_open = False
+
+    def write(self, command: str) -> None:
+        self.sent.append(command)
+
+    def read(self) -> str:
+        assert self.banner is not None
+        return self.banner
+
+    def query(self, command: str, *, timeout_s: float | None = None) -> str:
+        self.sent.append(command)
+        queue = self.replies[command]
+        return queue.pop(0) if len(queue) > 1 else queue[0]
+
+
+class FakeRTDE:
+    """RTDE link answering V, v, O, S, P like a controller; data packages from ``states``."""
+
+    def __init__(self, states: list[dict]):
+        self.states = states
+        self.sent: list[bytes] = []
+        self.buffer = b""
+        self.recipe = Recipe(1, RECIPE, TYPES)
+
+    def open(self) -> None: ...
+
+    def close(self) -> None: ...
+
+    def write_raw(self, data: bytes) -> None:
+        self.sent.append(data)
+        ptype = data[2]
+        if ptype == ord("V"):
+            self.buffer += b"\x00\x04V\x01"
+        elif ptype == ord("v"):
+            self.buffer += struct.pack(">HB4I", 19, ord("v"), 5, 11, 1, 108318)
+        elif ptype == ord("O"):
+            body = b"\x01" + ",".join(TYPES).encode()
+            self.buffer += struct.pack(">HB", 3 + len(body), ord("O")) + body
+        elif ptype == ord("S"):
+            state = self.states.pop(0) if len(self.states) > 1 else self.states[0]
+            self.buffer += b"\x00\x04S\x01" + self.recipe.pack(state)
+        elif ptype == ord("P"):
+            self.buffer += b"\x00\x04P\x01"
+
+    def read_exact(self, count: int, *, timeout_s: float | None = None) -> bytes:
+        if count > len(self.buffer):
+            raise ProtocolError("short read")
+        out, self.buffer = self.buffer[:count], self.buffer[count:]
+        return out
+
+
+def state(pose=HOME, *, robot_mode=7, safety_mode=1, runtime=1, speed=None) -> dict:
+    return {
+        "timestamp": 12.5, "actual_TCP_pose": list(pose), "target_TCP_pose": list(pose),
+        "actual_TCP_speed": speed or [0.0] * 6, "robot_mode": robot_mode,
+        "safety_mode": safety_mode, "runtime_state": runtime,
+    }
+
+
+IDENT = {"PolyscopeVersion": ["URSoftware 5.11.1.108318 (Dec 07 2021)"],
+         "get serial number": ["20205500001"]}
+
+
+def make_robot(dash: dict[str, list[str]] | None = None, states: list[dict] | None = None,
+               **options) -> tuple[URRobot, FakeText, FakeText, FakeRTDE]:
+    d = FakeText({**IDENT, **(dash or {})}, banner="Connected: Universal Robots Dashboard Server")
+    s = FakeText()
+    r = FakeRTDE(states or [state()])
+    robot = URRobot("arm", ADDRESS, clock=ManualClock(), poll_interval=0.01,
+                    transports={"dashboard": d, "script": s, "rtde": r}, **options)
+    robot.connect()
+    return robot, d, s, r
+
+
+def test_ports_follow_the_dashboard_port_and_can_be_overridden():
+    robot = URRobot("arm", ADDRESS)
+    assert robot.script_address == "TCPIP0::10.0.0.5::30002::SOCKET"
+    assert robot.rtde_address == "TCPIP0::10.0.0.5::30004::SOCKET"
+    robot = URRobot("arm", "TCPIP::h::40000::SOCKET", script_port=1, rtde_port=2)
+    assert robot.script_address == "TCPIP::h::1::SOCKET"
+    assert robot.rtde_address == "TCPIP::h::2::SOCKET"
+    with pytest.raises(ConfigurationError, match="29999"):
+        URRobot("arm", "GPIB0::1::INSTR")
+
+
+def test_registry_builds_the_driver_with_options():
+    robot = create("robot", "ur", name="arm", address=ADDRESS, options={"rtde_port": 31000},
+                   context=DriverContext(clock=ManualClock()))
+    assert isinstance(robot, URRobot) and robot.rtde_address.endswith("::31000::SOCKET")
+
+
+def test_connect_transcript_and_identify():
+    robot, d, s, r = make_robot()
+    assert d.sent == ["PolyscopeVersion", "get serial number"]
+    ident = robot.identify()
+    assert (ident.vendor, ident.model, ident.serial, ident.firmware) == (
+        "Universal Robots", "e-Series", "20205500001", "5.11.1.108318")
+    body = struct.pack(">d", 125.0) + ",".join(RECIPE).encode()
+    assert r.sent == [b"\x00\x05V\x00\x02", b"\x00\x03v",
+                      struct.pack(">HB", 3 + len(body), ord("O")) + body]
+    assert s.sent == []
+
+
+def test_wrong_banner_is_a_protocol_error_and_closes():
+    d = FakeText(IDENT, banner="SSH-2.0-OpenSSH")
+    robot = URRobot("arm", ADDRESS, transports={"dashboard": d, "script": FakeText(),
+                                                "rtde": FakeRTDE([state()])})
+    with pytest.raises(ProtocolError, match="banner"):
+        robot.connect()
+    assert not d.is_open and not robot.connected
+
+
+def test_power_on_transcript_polls_until_running():
+    robot, d, _, _ = make_robot({
+        "robotmode": ["Robotmode: POWER_OFF", "Robotmode: POWER_ON", "Robotmode: IDLE",
+                      "Robotmode: IDLE", "Robotmode: RUNNING"],
+        "power on": ["Powering on"], "brake release": ["Brake releasing"]})
+    d.sent.clear()
+    robot.power_on()
+    assert d.sent == ["robotmode", "power on", "robotmode", "robotmode", "brake release",
+                      "robotmode", "robotmode"]
+
+
+def test_power_on_refused_and_timeout():
+    robot, _, _, _ = make_robot({"robotmode": ["Robotmode: POWER_OFF"],
+                                 "power on": ["Not in remote control"]})
+    with pytest.raises(InstrumentFault, match="remote control"):
+        robot.power_on()
+    robot, _, _, _ = make_robot({"robotmode": ["Robotmode: POWER_OFF"],
+                                 "power on": ["Powering on"]}, power_on_timeout=1.0)
+    with pytest.raises(MotionTimeout, match="POWER_OFF"):
+        robot.power_on()
+
+
+def test_move_to_transcript_and_settled_pose():
+    target = [0.35, -0.05, 0.38, 2.1, 2.25, 0.05]
+    moving = state([0.32, -0.08, 0.39, 2.15, 2.2, 0.02], runtime=2, speed=[0.1] + [0.0] * 5)
+    robot, _, s, r = make_robot(states=[state(), moving, state(target), state(target)])
+    pose = Pose.from_rotvec(target[3:], target[:3])
+    r.sent.clear()
+    settled = robot.move_to(pose, speed=0.1, acceleration=0.5)
+    assert s.sent == ["movel(p[0.3500000,-0.0500000,0.3800000,2.1000000,2.2500000,0.0500000], "
+                      "a=0.5000, v=0.1000)"]
+    # one snapshot before the move and three while settling, each start + pause
+    assert r.sent == [b"\x00\x03S", b"\x00\x03P"] * 4
+    dp, da = settled.distance_to(pose)
+    assert dp < 1e-12 and da < 1e-12
+
+
+def test_move_to_times_out_and_stops():
+    robot, _, s, _ = make_robot(states=[state()], move_timeout=0.5)
+    with pytest.raises(MotionTimeout, match="mm"):
+        robot.move_to(Pose.from_rotvec(HOME[3:], [0.5, 0.0, 0.4]))
+    assert s.sent[-1] == "stopl(2.0000)"
+
+
+def test_move_refused_in_protective_stop_names_the_mode_and_sends_nothing():
+    robot, _, s, _ = make_robot(states=[state(safety_mode=3)])
+    with pytest.raises(ProtectiveStop, match="PROTECTIVE_STOP"):
+        robot.move_to(Pose.from_rotvec(HOME[3:], HOME[:3]))
+    assert s.sent == []
+    assert robot.fault() == "PROTECTIVE_STOP"
+
+
+def test_emergency_stop_during_move():
+    robot, _, _, _ = make_robot(states=[state(), state(safety_mode=7)])
+    with pytest.raises(ProtectiveStop, match="ROBOT_EMERGENCY_STOP"):
+        robot.move_to(Pose.from_rotvec(HOME[3:], [0.5, 0.0, 0.4]))
+
+
+def test_move_needs_running_and_valid_speed():
+    robot, _, _, _ = make_robot(states=[state(robot_mode=5)])
+    with pytest.raises(MotionError, match="IDLE"):
+        robot.move_to(Pose.identity())
+    with pytest.raises(LimitViolation):
+        robot.move_to(Pose.identity(), speed=float("nan"))
+
+
+def test_stop_current_pose_is_moving_status():
+    robot, _, s, _ = make_robot(states=[state([0.1, 0.2, 0.3, 0.0, 0.0, np.pi / 2], runtime=2)])
+    robot.stop()
+    assert s.sent == ["stopl(2.0000)"]
+    pose = robot.current_pose()
+    assert pose.translation.tolist() == [0.1, 0.2, 0.3]
+    assert pose.rotation @ np.array([1.0, 0, 0]) == pytest.approx([0, 1, 0])
+    assert robot.is_moving()
+    status = robot.status()
+    assert status.ok and status.state == "RUNNING" and status.detail["safety_mode"] == "NORMAL"
+
+
+def test_reset_fault_transcript():
+    robot, d, _, _ = make_robot(
+        {"unlock protective stop": ["Protective stop releasing"],
+         "close safety popup": ["closing safety popup"]},
+        states=[state(safety_mode=3), state(safety_mode=3), state()])
+    d.sent.clear()
+    robot.reset_fault()
+    assert d.sent == ["unlock protective stop", "close safety popup"]
+    assert robot.fault() is None
+
+
+def test_reset_fault_too_early_is_refused():
+    refusal = ("Cannot unlock protective stop until 5s after occurrence. Always inspect cause "
+               "of protective stop before unlocking")
+    robot, _, _, _ = make_robot({"unlock protective stop": [refusal]},
+                                states=[state(safety_mode=3)])
+    with pytest.raises(InstrumentFault, match="5s"):
+        robot.reset_fault()
+
+
+def test_nan_pose_is_a_protocol_error():
+    robot, _, _, _ = make_robot(states=[state([0, 0, float("nan"), 0, 0, 0])])
+    with pytest.raises(ProtocolError, match="not finite"):
+        robot.current_pose()
