@@ -1,0 +1,28 @@
+"""``bsdf-bench resume``: finish an interrupted run (killed, aborted or faulted) in its folder."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+NAME = "resume"
+HELP = "continue an interrupted run: skip what is stored, measure what is missing"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("run_dir", metavar="RUN_DIR", help="the run folder `bsdf-bench run` created")
+    p.add_argument("--time-scale", type=float, default=None, metavar="X",
+                   help="twin only: really wait X seconds per simulated second")
+    p.add_argument("--quiet", action="store_true", help="no progress bars or log lines")
+
+
+def run(args: argparse.Namespace) -> int:
+    from sequences.runner import execute, interrupt_aborts, prepare_resume
+    from sequences.summary import exit_code, format_summary
+
+    stream = None if args.quiet else sys.stderr
+    prepared = prepare_resume(args.run_dir, time_scale=args.time_scale, progress_stream=stream)
+    with interrupt_aborts(prepared.sequencer):
+        outcome = execute(prepared, console=stream)
+    print(format_summary(outcome))
+    return exit_code(outcome)

@@ -1,0 +1,42 @@
+"""``bsdf-bench sequence``: the sequencer's state diagram, the file schema, and file checks."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "sequence"
+HELP = "print the sequencer state diagram (mermaid) or the file schema; check a sequence file"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    sub = p.add_subparsers(dest="what", metavar="WHAT", required=True,
+                           parser_class=type(p))
+    sub.add_parser("diagram", help="the state machine as a mermaid stateDiagram")
+    sub.add_parser("schema", help="every field of bench and sequence files")
+    check = sub.add_parser("check", help="validate a sequence file (and a bench file) and "
+                                         "print what it would do")
+    check.add_argument("sequence", metavar="SEQUENCE")
+    check.add_argument("--bench", metavar="FILE", default=None)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.what == "diagram":
+        from sequences.machine import mermaid_diagram
+
+        print(mermaid_diagram(), end="")
+        return 0
+    if args.what == "schema":
+        from bsdf_instrument.config import schema_text
+
+        print(schema_text(), end="")
+        return 0
+    from bsdf_instrument.config import load_bench, load_sequence
+    from sequences.runner import bench_file, sequence_file
+
+    sequence = load_sequence(sequence_file(args.sequence))
+    bench = load_bench(bench_file(args.bench))
+    print(f"sequence {sequence.name!r} on bench {bench.name!r}: ok")
+    for spec in sequence.phases:
+        n = "" if spec.fields is None else f", {len(spec.fields)} fields"
+        print(f"  {getattr(spec, 'label', spec.kind)}{n}")
+    return 0

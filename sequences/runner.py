@@ -1,0 +1,353 @@
+"""Start and resume runs: bench → instruments (and the twin for ``sim`` drivers) → run store →
+sequencer, with the run's logging around it.
+
+A new run (:func:`prepare_new`) copies the bench and sequence files into a fresh run folder and
+writes its metadata, including the twin's ``seed``; :func:`prepare_resume` reopens a run folder,
+reloads the files *from the folder* and rebuilds the twin from the stored seed, so a resumed run
+measures the same simulated bench. :func:`execute` runs the sequencer inside the run's logging and
+returns a :class:`RunOutcome` with the closing summary.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import inspect
+import json
+import secrets
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from drivers.clock import SYSTEM_CLOCK, Clock
+from drivers.errors import ConfigurationError
+from drivers.interfaces import Instrument
+from sequences import logs
+from sequences.machine import Sequencer
+
+DEFAULT_BENCH = "csl-config1"
+METADATA_FILE = "metadata.json"
+RESUMABLE = ("created", "running", "paused", "aborted", "faulted")
+
+
+# --- clocks --------------------------------------------------------------------------------
+class ScaledClock:
+    """Virtual time that really waits ``scale`` seconds per virtual second (``scale`` < 1 is
+    faster than life). Lets a person (or a test that must kill a run mid-way) watch the twin
+    work at a chosen speed; virtual time still advances by exactly what was asked."""
+
+    def __init__(self, scale: float, start: float = 0.0, epoch: float | None = None) -> None:
+        if not scale > 0:
+            raise ConfigurationError("the time scale must be positive", field="--time-scale",
+                                     value=scale)
+        self.scale = float(scale)
+        self._now = float(start)
+        self._epoch = time.time() if epoch is None else float(epoch)
+        self._lock = threading.Lock()
+
+    def monotonic(self) -> float:
+        with self._lock:
+            return self._now
+
+    def time(self) -> float:
+        with self._lock:
+            return self._epoch + self._now
+
+    def sleep(self, seconds: float) -> None:
+        if seconds <= 0:
+            return
+        time.sleep(seconds * self.scale)
+        with self._lock:
+            self._now += float(seconds)
+
+    def advance(self, seconds: float) -> None:
+        self.sleep(seconds)
+
+
+# --- building the bench --------------------------------------------------------------------
+def bench_file(name_or_path: str | Path | None) -> Path:
+    """The bench file to use: a path, a shipped bench name, or the twin (configuration 1)."""
+    from sim.resources import bench_path
+
+    return Path(bench_path(name_or_path if name_or_path else DEFAULT_BENCH))
+
+
+def sequence_file(name_or_path: str | Path) -> Path:
+    """A sequence path, or the name of a shipped one (``demo``, ``full-bsdf``...)."""
+    p = Path(name_or_path)
+    if p.is_file():
+        return p
+    import importlib.resources as resources
+
+    fname = p.name if p.name.endswith(".yaml") else f"{p.name}.yaml"
+    ref = resources.files("sequences").joinpath(fname)
+    if str(p) == p.name and ref.is_file():
+        with resources.as_file(ref) as path:
+            return Path(path)
+    raise ConfigurationError("no such sequence file", file=str(p),
+                             hint="give a path, or a shipped name: demo, full-bsdf, "
+                                  "calibrate-only")
+
+
+def uses_twin(bench: Any) -> bool:
+    return any(spec.driver == "sim" for spec in bench.instruments.values())
+
+
+def build_twin(bench: Any, seed: int, clock: Clock | None) -> Any:
+    """The bench twin for ``sim`` drivers, built from the bench's ``twin:`` section and ``seed``."""
+    from sim.twin import build_twin as twin_factory
+
+    kwargs: dict[str, Any] = {"seed": seed}
+    if clock is not None and "clock" in inspect.signature(twin_factory).parameters:
+        kwargs["clock"] = clock
+    return twin_factory(bench, **kwargs)
+
+
+def build_instruments(bench: Any, *, twin: Any, clock: Clock) -> dict[str, Instrument]:
+    """One (unconnected) instrument per role of the bench file, through the driver registry."""
+    from drivers.registry import DriverContext, create
+    from sim.resources import resolve_visa_library
+
+    context = DriverContext(visa_library=resolve_visa_library(bench.visa_library), twin=twin,
+                            clock=clock)
+    out: dict[str, Instrument] = {}
+    for role, spec in bench.instruments.items():
+        options = dict(spec.options)
+        if "visa_library" in options:
+            options["visa_library"] = resolve_visa_library(str(options["visa_library"]))
+        out[role] = create(role, spec.driver, name=role, address=spec.address, options=options,
+                           context=context)
+    return out
+
+
+def _clock_and_twin(bench: Any, seed: int, time_scale: float | None) -> tuple[Clock, Any]:
+    if not uses_twin(bench):
+        return SYSTEM_CLOCK, None
+    scaled = ScaledClock(time_scale) if time_scale else None
+    twin = build_twin(bench, seed, scaled)
+    clock = getattr(twin, "clock", None) or scaled
+    if clock is None:
+        from drivers.clock import ManualClock
+
+        clock = ManualClock()
+    return clock, twin
+
+
+# --- runs ----------------------------------------------------------------------------------
+@dataclass
+class PreparedRun:
+    """Everything built and ready; ``sequencer.run()`` has not been called yet."""
+
+    run_dir: Path
+    store: Any
+    sequencer: Sequencer
+    bench: Any
+    sequence: Any
+    metadata: dict[str, Any]
+    resumed: bool
+    done_before: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    run_dir: Path
+    run_id: str
+    state: str
+    summary: dict[str, Any]
+    error: str | None = None
+
+
+def _metadata(bench: Any, sequence: Any, seed: int, time_scale: float | None) -> dict[str, Any]:
+    from bsdf_instrument import __version__
+
+    optics = bench.optics
+    sample = dict(sequence.sample)
+    return {
+        "sample_id": sample.get("id"),
+        "sample_orientation_mark": sample.get("orientation_mark", ""),
+        "sample_description": sample.get("description", ""),
+        "operator": sequence.operator,
+        "wavelength_m": None if optics is None else optics.wavelength_m,
+        "bandwidth_m": None if optics is None else optics.bandwidth_m,
+        "incident_polarisation": None if optics is None else optics.incident_polarisation,
+        "detected_polarisation": None if optics is None else optics.detected_polarisation,
+        "omega_det_sr": None if optics is None else optics.omega_det_sr,
+        "spot_diameter_m": None if optics is None else optics.spot_diameter_m,
+        "bench_name": bench.name,
+        "bench_config_hash": bench.config_hash,
+        "sequence_name": sequence.name,
+        "sequence_config_hash": getattr(sequence, "config_hash", None),
+        "software_version": __version__,
+        "start_time": _dt.datetime.now(_dt.UTC).isoformat(),
+        "twin": uses_twin(bench),
+        "seed": seed,
+        "time_scale": time_scale,
+    }
+
+
+def default_run_dir(sequence: Any) -> Path:
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    return Path("runs") / f"{sequence.name}-{stamp}"
+
+
+def prepare_new(
+    sequence_path: str | Path,
+    bench_path: str | Path | None = None,
+    out: str | Path | None = None,
+    seed: int | None = None,
+    *,
+    time_scale: float | None = None,
+    progress_stream: IO[str] | None = None,
+) -> PreparedRun:
+    """Load and validate both files, create the run folder and build the sequencer."""
+    from bsdf_instrument.store import RunStore
+
+    from bsdf_instrument.config import load_bench, load_sequence
+
+    sequence = load_sequence(sequence_file(sequence_path))
+    bench = load_bench(bench_file(bench_path))
+    run_dir = Path(out) if out is not None else default_run_dir(sequence)
+    if (run_dir / "run.sqlite").exists():
+        raise ConfigurationError("this folder already holds a run", file=str(run_dir),
+                                 field="--out",
+                                 hint=f"continue it with `bsdf-bench resume {run_dir}` or "
+                                      "choose another --out")
+    if seed is None:
+        seed = secrets.randbelow(2**31)
+    clock, twin = _clock_and_twin(bench, seed, time_scale)
+    instruments = build_instruments(bench, twin=twin, clock=clock)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    metadata = _metadata(bench, sequence, seed, time_scale)
+    store = RunStore.create(run_dir, bench, sequence, metadata)
+    seq = Sequencer(bench, sequence, store, instruments, clock, twin,
+                    progress_stream=progress_stream)
+    return PreparedRun(run_dir, store, seq, bench, sequence, metadata, resumed=False)
+
+
+def read_metadata(run_dir: Path) -> dict[str, Any]:
+    path = Path(run_dir) / METADATA_FILE
+    try:
+        return dict(json.loads(path.read_text(encoding="utf-8")))
+    except FileNotFoundError:
+        raise ConfigurationError("not a run folder (no metadata.json)", file=str(run_dir),
+                                 hint="give the folder `bsdf-bench run` printed") from None
+    except (OSError, ValueError) as exc:
+        raise ConfigurationError(f"unreadable run metadata: {exc}", file=str(path)) from exc
+
+
+def prepare_resume(
+    run_dir: str | Path,
+    *,
+    time_scale: float | None = None,
+    progress_stream: IO[str] | None = None,
+) -> PreparedRun:
+    """Reopen a run folder; the sequencer will skip what the store says is done."""
+    from bsdf_instrument.store import RunStore
+
+    from bsdf_instrument.config import load_bench, load_sequence
+
+    run_dir = Path(run_dir)
+    if not (run_dir / "run.sqlite").exists():
+        raise ConfigurationError("not a run folder (no run.sqlite)", file=str(run_dir),
+                                 hint="give the folder `bsdf-bench run` printed")
+    metadata = read_metadata(run_dir)
+    store = RunStore.open(run_dir)
+    status = _status_of(store)
+    if status == "finished":
+        raise ConfigurationError("this run is already finished", file=str(run_dir),
+                                 hint="start a new run with `bsdf-bench run`")
+    bench = load_bench(run_dir / "bench.yaml")
+    sequence = load_sequence(run_dir / "sequence.yaml")
+    if bench.config_hash != metadata.get("bench_config_hash"):
+        raise ConfigurationError(
+            "bench.yaml in the run folder no longer matches the run's bench config hash",
+            file=str(run_dir / "bench.yaml"), field="bench_config_hash",
+            value=bench.config_hash, hint="restore the file as it was, or start a new run")
+    seed = int(metadata.get("seed") or 0)
+    if time_scale is None:
+        time_scale = metadata.get("time_scale")
+    clock, twin = _clock_and_twin(bench, seed, time_scale)
+    instruments = build_instruments(bench, twin=twin, clock=clock)
+    seq = Sequencer(bench, sequence, store, instruments, clock, twin,
+                    progress_stream=progress_stream)
+    done = {}
+    for spec in sequence.phases:
+        if spec.kind == "acquire":
+            label = getattr(spec, "label", spec.kind)
+            done[label] = len(store.done_indices(label))
+    return PreparedRun(run_dir, store, seq, bench, sequence, metadata, resumed=True,
+                       done_before=done)
+
+
+def _status_of(store: Any) -> str | None:
+    for name in ("status", "get_status"):
+        attr = getattr(store, name, None)
+        if attr is None:
+            continue
+        value = attr() if callable(attr) else attr
+        return None if value is None else str(value)
+    return None
+
+
+def execute(prepared: PreparedRun, *, console: IO[str] | None = sys.stderr) -> RunOutcome:
+    """Run the sequencer inside the run's logging; return the outcome and the summary."""
+    store = prepared.store
+    seq = prepared.sequencer
+    with logs.run_logging(prepared.run_dir, store.run_id, console=console):
+        log = logs.get_logger("sequences.runner")
+        log.info("run_resumed" if prepared.resumed else "run_started",
+                 run_dir=prepared.run_dir, sequence=prepared.sequence.name,
+                 bench=prepared.bench.name, seed=prepared.metadata.get("seed"),
+                 done_before=prepared.done_before or None)
+        store.record_event("run_resumed" if prepared.resumed else "run_started",
+                           seed=prepared.metadata.get("seed"))
+        state = seq.run()
+        summary = dict(seq.context.summary)
+        summary["state"] = state
+        if seq.error is not None:
+            summary["error"] = str(seq.error)
+        log.info("summary", **_json_safe(summary))
+        with contextlib.suppress(AttributeError):
+            store.close()
+    return RunOutcome(prepared.run_dir, store.run_id, state, summary,
+                      None if seq.error is None else str(seq.error))
+
+
+def _json_safe(d: Mapping[str, Any]) -> dict[str, Any]:
+    return json.loads(json.dumps(dict(d), default=logs.json_default))
+
+
+@contextlib.contextmanager
+def interrupt_aborts(seq: Sequencer, stream: IO[str] = sys.stderr,
+                     exit_now: Callable[[int], None] | None = None) -> Iterator[None]:
+    """Ctrl-C aborts the run through safing; a second Ctrl-C exits at once (status 130)."""
+    import os
+    import signal
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    hits = 0
+
+    def handler(signum: int, frame: object) -> None:
+        nonlocal hits
+        hits += 1
+        if hits == 1:
+            stream.write("\ninterrupt: aborting the run through safing "
+                         "(Ctrl-C again to exit at once)\n")
+            stream.flush()
+            seq.abort("Ctrl-C")
+        else:
+            stream.write("\ninterrupt: exiting now; robot and stage may still be moving\n")
+            stream.flush()
+            (exit_now or os._exit)(130)
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
