@@ -1,0 +1,240 @@
+"""Bench files: instruments, nominal geometry and optics of one bench (see docs/files.md).
+
+``load_bench(path)`` reads the file (and the chain of files it ``extends:``), validates the merged
+content against :data:`~bsdf_instrument.config.schema.BENCH` and builds the frozen
+:class:`BenchConfig` with SI values (``BenchGeometry``, ``BenchOptics``). Inheritance is by whole
+top-level section: a section present in the child replaces the parent's. Relative paths
+(``extends``, ``characterisation_file``, the file part of ``visa_library``) are relative to the
+file that names them. ``config_hash`` is the sha256 of the canonical JSON of the merged, validated
+content (defaults filled, ``extends`` dropped), so two files that mean the same bench hash alike.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from bsdf_instrument.frames import Frame
+from bsdf_instrument.geometry import BenchGeometry, BenchOptics, SmrLayout
+from drivers.errors import ConfigurationError
+
+from . import schema
+from .yamlio import Document, PathKey, load_file
+
+MAX_EXTENDS = 8
+
+
+@dataclass(frozen=True)
+class InstrumentSpec:
+    """One instrument of the bench: its role, driver name, address and driver options."""
+
+    role: str
+    driver: str
+    address: str
+    options: dict[str, Any]
+
+
+@dataclass(frozen=True, eq=False)
+class BenchConfig:
+    """A validated bench file (SI inside). ``data`` is the merged validated content (file units),
+    ``sources`` the files read (this one first, then what it extends)."""
+
+    name: str
+    path: Path
+    text: str
+    instruments: dict[str, InstrumentSpec]
+    visa_library: str
+    geometry: BenchGeometry | None
+    optics: BenchOptics | None
+    characterisation_file: Path | None
+    limits: dict[str, Any]
+    twin: dict[str, Any] | None
+    config_hash: str
+    data: dict[str, Any]
+    sources: tuple[Path, ...]
+
+    def require(self, *roles: str) -> None:
+        """Raise a ConfigurationError naming the file if a needed role or section is missing."""
+        for role in roles:
+            if role in ("geometry", "optics"):
+                if getattr(self, role) is None:
+                    raise ConfigurationError(f"this bench has no `{role}:` section",
+                                             file=str(self.path), field=role,
+                                             hint=f"add a {role} section (see docs/files.md)")
+            elif role not in self.instruments:
+                raise ConfigurationError(f"no instrument for role {role!r}", file=str(self.path),
+                                         field=f"instruments.{role}",
+                                         hint=f"add instruments.{role}: {{driver: ..., "
+                                              "address: ...}")
+
+
+def _chain(path: Path) -> list[Document]:
+    """The file and the files it extends, child first."""
+    docs: list[Document] = []
+    seen: list[Path] = []
+    current = path
+    while True:
+        resolved = current.resolve()
+        if resolved in seen:
+            raise ConfigurationError("`extends:` loops back to a file already read",
+                                     file=str(docs[-1].file), field="extends", value=str(current),
+                                     hint=" -> ".join(str(p) for p in [*seen, resolved]))
+        if len(seen) > MAX_EXTENDS:
+            raise ConfigurationError(f"more than {MAX_EXTENDS} levels of `extends:`",
+                                     file=str(current), field="extends")
+        seen.append(resolved)
+        doc = load_file(current)
+        docs.append(doc)
+        data = doc.data
+        if not isinstance(data, dict) or "extends" not in data or data["extends"] is None:
+            return docs
+        ext = data["extends"]
+        if not isinstance(ext, str) or not ext.strip():
+            raise ConfigurationError(f"expected a file path, got {ext!r}", file=doc.file,
+                                     line=doc.line_of(("extends",)), field="extends", value=ext)
+        nxt = Path(ext)
+        current = nxt if nxt.is_absolute() else Path(doc.file).parent / nxt
+        if not current.is_file():
+            raise ConfigurationError(f"the extended bench file {str(current)!r} does not exist",
+                                     file=doc.file, line=doc.line_of(("extends",)),
+                                     field="extends", value=ext,
+                                     hint="the path is relative to this file")
+
+
+def _merge(docs: list[Document]) -> tuple[Document, dict[str, Document]]:
+    """Top-level section merge, parent first; remembers which file gave each section."""
+    merged: dict[str, Any] = {}
+    origin: dict[str, Document] = {}
+    for doc in reversed(docs):
+        data = doc.data if isinstance(doc.data, dict) else {}
+        if doc.data is not None and not isinstance(doc.data, dict):
+            raise ConfigurationError("a bench file is a mapping of sections", file=doc.file,
+                                     line=1, value=doc.data)
+        for key, value in data.items():
+            if key == "extends":
+                continue
+            merged[key] = value
+            origin[key] = doc
+    child = docs[0]
+    return Document(merged, child.lines, child.file, child.text), origin
+
+
+def load_bench(path: str | Path) -> BenchConfig:
+    """Load, validate and build a bench file; every problem is a ConfigurationError."""
+    p = Path(path)
+    docs = _chain(p)
+    merged, origin = _merge(docs)
+
+    def file_of(key_path: PathKey) -> Document:
+        return origin.get(str(key_path[0]), docs[0]) if key_path else docs[0]
+
+    data = schema.validate("bench", merged, file_of)
+    ctx = schema.Context(merged, file_of)
+
+    def rel(key: str, value: str) -> Path:
+        q = Path(value)
+        return q if q.is_absolute() else (Path(file_of((key,)).file).parent / q)
+
+    instruments = {role: InstrumentSpec(role, s["driver"], s["address"], dict(s["options"]))
+                   for role, s in data["instruments"].items()}
+    geometry = _geometry(data["geometry"], ctx) if "geometry" in data else None
+    optics = _optics(data["optics"]) if "optics" in data else None
+    charac = rel("characterisation_file", data["characterisation_file"]) \
+        if "characterisation_file" in data else None
+    canonical = json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+    return BenchConfig(
+        name=data.get("name") or p.stem,
+        path=p,
+        text=docs[0].text,
+        instruments=instruments,
+        visa_library=_visa_library(data["visa_library"], rel, ctx),
+        geometry=geometry,
+        optics=optics,
+        characterisation_file=charac,
+        limits=dict(data["limits"]),
+        twin=data.get("twin"),
+        config_hash=hashlib.sha256(canonical.encode()).hexdigest(),
+        data=data,
+        sources=tuple(Path(d.file) for d in docs),
+    )
+
+
+def _visa_library(value: str, rel: Any, ctx: schema.Context) -> str:
+    """Resolve the file of ``<file>@sim`` against the bench file, then the working directory.
+
+    ``packaged:NAME`` (a shipped pyvisa-sim file, resolved by ``sim.resources``) passes through.
+    """
+    if not value.endswith("@sim") or value == "@sim" or value.startswith("packaged:"):
+        return value
+    file_part = value[: -len("@sim")]
+    for candidate in (rel("visa_library", file_part), Path(file_part)):
+        if candidate.is_file():
+            return f"{candidate.resolve()}@sim"
+    raise ctx.error(("visa_library",), f"pyvisa-sim file {file_part!r} not found", value,
+                    hint="the path is relative to the bench file")
+
+
+def _frame(pose: dict[str, Any], name: str, parent: str) -> Frame:
+    rot = Rotation.from_rotvec(np.asarray(pose["rotvec_deg"], float), degrees=True)
+    return Frame(rot.as_matrix(), np.asarray(pose["translation_m"], float), name, parent)
+
+
+def _geometry(g: dict[str, Any], ctx: schema.Context) -> BenchGeometry:
+    layouts: dict[str, SmrLayout] = {}
+    for frame in ("S0", "S1", "S3"):
+        if frame not in g["smrs"]:
+            raise ctx.error(("geometry", "smrs"), f"no SMR layout for frame {frame}", None,
+                            hint=f"add geometry.smrs.{frame} with at least 3 SMRs")
+    for frame, smrs in g["smrs"].items():
+        layout = SmrLayout.from_mapping(frame, smrs)
+        centred = layout.coords - layout.coords.mean(axis=0)
+        sv = np.linalg.svd(centred, compute_uv=False)
+        if sv[1] <= 1e-6 * max(sv[0], 1e-12) or sv[0] < 1e-6:
+            raise ctx.error(("geometry", "smrs", frame),
+                            f"the SMRs of {frame} are collinear (or coincide): a frame needs "
+                            "3 points that span a plane", list(smrs),
+                            hint="move one SMR off the line through the others")
+        layouts[frame] = layout
+    det = g["detector"]
+    try:
+        return BenchGeometry(
+            layouts=layouts,
+            s0_in_tracker=_frame(g["s0_in_tracker"], "S0", "T"),
+            s1_in_s0=_frame(g["s1_in_s0"], "S1", "S0"),
+            tool=_frame(g["tool"], "S3", "S2"),
+            home=_frame(g["home"], "S2", "S1"),
+            detector_smr=det["smr"],
+            detector_smr_radius_m=float(det["radius_m"]),
+            detector_centre_s0=np.asarray(det["centre_s0_m"], float),
+            detector_axis_s0=np.asarray(det["axis_s0"], float),
+            incident_s0=np.asarray(g["incident_s0"], float),
+            characterisation_betas=np.radians(det["characterisation_betas_deg"]),
+        )
+    except ValueError as exc:
+        raise ctx.error(("geometry",), f"invalid geometry: {exc}", None) from None
+
+
+def _optics(o: dict[str, Any]) -> BenchOptics:
+    from bsdf_instrument.bsdf import solid_angle_from_pinhole
+
+    if "omega_det_sr" in o:
+        omega = float(o["omega_det_sr"])
+    else:
+        omega = solid_angle_from_pinhole(o["pinhole_diameter_m"], o["focal_length_m"])
+    return BenchOptics(
+        omega_det_sr=omega,
+        wavelength_m=float(o.get("wavelength_m", math.nan)),
+        bandwidth_m=float(o.get("bandwidth_m", math.nan)),
+        incident_polarisation=o["incident_polarisation"],
+        detected_polarisation=o["detected_polarisation"],
+        spot_diameter_m=float(o["spot_diameter_m"]),
+        pinhole_diameter_m=o.get("pinhole_diameter_m"),
+        focal_length_m=o.get("focal_length_m"),
+    )

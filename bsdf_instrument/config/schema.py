@@ -1,0 +1,580 @@
+"""The declarative field table of bench and sequence files, used to validate and to document.
+
+Each file kind is a tree of small spec objects (:class:`Struct`, :class:`Num`, :class:`Vec`, ...).
+The same tree validates a parsed :class:`~bsdf_instrument.config.yamlio.Document` (types, units,
+ranges, required keys, defaults, unknown keys with a "did you mean" hint) and flattens into
+:func:`schema_fields` / :func:`schema_text`, so the reference can never drift from the checks.
+Values stay in file units (deg, m, arcsec) here; the loaders convert to SI.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import re
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+from drivers.errors import ConfigurationError
+
+from .yamlio import Document, PathKey, dotted
+
+ROLES = ("tracker", "robot", "stage", "radiometer")
+_MISSING: Any = object()
+
+
+@dataclass(frozen=True)
+class FieldDoc:
+    """One row of the field table."""
+
+    kind: str  # "bench" | "sequence"
+    path: str  # dotted, with <name> for free keys and [] for list items
+    type: str
+    unit: str
+    default: object
+    required: bool
+    meaning: str
+
+
+class Context:
+    """Raises located errors while validating one document."""
+
+    def __init__(self, doc: Document, file_of: Callable[[PathKey], Document] | None = None):
+        self.doc = doc
+        self.file_of = file_of
+
+    def error(self, path: PathKey, message: str, value: object = None,
+              hint: str | None = None) -> ConfigurationError:
+        doc = self.file_of(path) if self.file_of else self.doc
+        return ConfigurationError(message, file=doc.file, line=doc.line_of(path),
+                                  field=dotted(path) or None, value=value, hint=hint)
+
+
+def _show(value: object) -> str:
+    s = repr(value)
+    return s if len(s) <= 60 else s[:57] + "..."
+
+
+class Spec:
+    type_name = "value"
+    unit = ""
+
+    def validate(self, value: object, path: PathKey, ctx: Context) -> object:
+        raise NotImplementedError
+
+    def docs(self, kind: str, path: str, required: bool, default: object,
+             meaning: str) -> Iterator[FieldDoc]:
+        yield FieldDoc(kind, path, self.type_name, self.unit,
+                       None if default is _MISSING else default, required, meaning)
+
+
+@dataclass(frozen=True)
+class Field:
+    spec: Spec
+    meaning: str
+    required: bool = False
+    default: object = _MISSING
+
+
+def _is_number(v: object) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+class Num(Spec):
+    """A finite number in ``unit`` with optional bounds (``lo``/``hi``; ``*_open`` excludes)."""
+
+    def __init__(self, unit: str = "", lo: float | None = None, hi: float | None = None, *,
+                 lo_open: bool = False, hi_open: bool = False, integer: bool = False):
+        self.unit, self.lo, self.hi = unit, lo, hi
+        self.lo_open, self.hi_open, self.integer = lo_open, hi_open, integer
+        self.type_name = "int" if integer else "number"
+
+    def range_text(self) -> str:
+        lo = "" if self.lo is None else ("(" if self.lo_open else "[") + f"{self.lo:g}"
+        hi = "" if self.hi is None else f"{self.hi:g}" + (")" if self.hi_open else "]")
+        if self.lo is not None and self.hi is not None:
+            return f"in {lo}, {hi}"
+        if self.lo is not None:
+            return f"{'>' if self.lo_open else '>='} {self.lo:g}"
+        if self.hi is not None:
+            return f"{'<' if self.hi_open else '<='} {self.hi:g}"
+        return ""
+
+    def validate(self, value: object, path: PathKey, ctx: Context) -> object:
+        unit = f" {self.unit}" if self.unit else ""
+        if self.integer:
+            if not isinstance(value, int) or isinstance(value, bool):
+                raise ctx.error(path, f"expected an integer, got {_show(value)}", value)
+        elif not _is_number(value):
+            raise ctx.error(path, f"expected a number{unit and ' in' + unit}, got {_show(value)}",
+                            value, hint="write a plain number such as 0.5")
+        v = float(value)  # type: ignore[arg-type]
+        if not math.isfinite(v):
+            raise ctx.error(path, f"must be finite, got {value!r}", value)
+        bad = (self.lo is not None and (v < self.lo or (self.lo_open and v == self.lo))) or (
+            self.hi is not None and (v > self.hi or (self.hi_open and v == self.hi)))
+        if bad:
+            raise ctx.error(path, f"{value!r}{unit} is out of range: must be {self.range_text()}",
+                            value)
+        return int(value) if self.integer else v  # type: ignore[call-overload]
+
+    def docs(self, kind, path, required, default, meaning):  # type: ignore[no-untyped-def]
+        rng = self.range_text()
+        yield FieldDoc(kind, path, self.type_name + (f" {rng}" if rng else ""), self.unit,
+                       None if default is _MISSING else default, required, meaning)
+
+
+class Text(Spec):
+    type_name = "string"
+
+    def __init__(self, choices: tuple[str, ...] | None = None, pattern: str | None = None,
+                 what: str = ""):
+        self.choices, self.what = choices, what
+        self.pattern = re.compile(pattern) if pattern else None
+        if choices:
+            self.type_name = "one of " + "|".join(choices)
+        elif what:
+            self.type_name = f"string ({what})"
+
+    def validate(self, value: object, path: PathKey, ctx: Context) -> object:
+        if not isinstance(value, str):
+            raise ctx.error(path, f"expected a string, got {_show(value)}", value,
+                            hint="quote the value")
+        if self.choices and value not in self.choices:
+            close = difflib.get_close_matches(value, self.choices, n=1)
+            hint = f"did you mean {close[0]!r}?" if close else "choose one of " + ", ".join(
+                self.choices)
+            raise ctx.error(path, f"{value!r} is not one of {', '.join(self.choices)}", value,
+                            hint=hint)
+        if self.pattern and not self.pattern.fullmatch(value):
+            raise ctx.error(path, f"{value!r} is not a valid {self.what or 'value'}", value)
+        return value
+
+
+class Flag(Spec):
+    type_name = "bool"
+
+    def validate(self, value: object, path: PathKey, ctx: Context) -> object:
+        if not isinstance(value, bool):
+            raise ctx.error(path, f"expected true or false, got {_show(value)}", value)
+        return value
+
+
+class Free(Spec):
+    """A mapping passed through unvalidated (driver options, twin parameters)."""
+
+    type_name = "mapping (free)"
+
+    def validate(self, value: object, path: PathKey, ctx: Context) -> object:
+        if not isinstance(value, dict):
+            raise ctx.error(path, f"expected a mapping, got {_show(value)}", value)
+        return value
+
+
+class ListOf(Spec):
+    def __init__(self, item: Spec, min_items: int = 0, max_items: int | None = None,
+                 unit: str | None = None):
+        self.item, self.min_items, self.max_items = item, min_items, max_items
+        self.unit = item.unit if unit is None else unit
+        n = f"{min_items}+" if max_items is None else (
+            str(min_items) if min_items == max_items else f"{min_items}..{max_items}")
+        self.type_name = f"list[{n}] of {item.type_name}"
+
+    def validate(self, value: object, path: PathKey, ctx: Context) -> object:
+        if not isinstance(value, list):
+            raise ctx.error(path, f"expected a list, got {_show(value)}", value)
+        n = len(value)
+        if n < self.min_items or (self.max_items is not None and n > self.max_items):
+            want = (f"exactly {self.min_items}" if self.min_items == self.max_items
+                    else f"at least {self.min_items}" if self.max_items is None
+                    else f"{self.min_items} to {self.max_items}")
+            raise ctx.error(path, f"expected {want} items, got {n}", value)
+        return [self.item.validate(v, (*path, i), ctx) for i, v in enumerate(value)]
+
+    def docs(self, kind, path, required, default, meaning):  # type: ignore[no-untyped-def]
+        yield FieldDoc(kind, path, self.type_name, self.unit,
+                       None if default is _MISSING else default, required, meaning)
+        if isinstance(self.item, Struct | Tagged | MapOf):
+            yield from (d for d in self.item.docs(kind, f"{path}[]", False, _MISSING, "")
+                        if d.path != f"{path}[]")
+
+
+class Tuple(Spec):
+    """A list of fixed length whose items have their own specs (a field [θi, φi, θs, φs])."""
+
+    def __init__(self, items: tuple[Spec, ...], names: tuple[str, ...], unit: str = ""):
+        self.items, self.names, self.unit = items, names, unit
+        self.type_name = "[" + ", ".join(names) + "]"
+
+    def validate(self, value: object, path: PathKey, ctx: Context) -> object:
+        if not isinstance(value, list) or len(value) != len(self.items):
+            raise ctx.error(path, f"expected {self.type_name} ({len(self.items)} numbers), got "
+                            f"{_show(value)}", value)
+        return [s.validate(v, (*path, i), ctx) for i, (s, v) in enumerate(zip(self.items, value,
+                                                                             strict=True))]
+
+
+def Vec(n: int, unit: str, lo: float | None = None, hi: float | None = None,
+        *, nonzero: bool = False) -> Spec:
+    """A list of exactly ``n`` numbers (a 3-vector, a field quadruple)."""
+    return _NonZero(ListOf(Num(unit, lo, hi), n, n)) if nonzero else ListOf(Num(unit, lo, hi), n, n)
+
+
+class _NonZero(Spec):
+    def __init__(self, inner: ListOf):
+        self.inner, self.unit = inner, inner.unit
+        self.type_name = inner.type_name + ", not all zero"
+
+    def validate(self, value: object, path: PathKey, ctx: Context) -> object:
+        out = self.inner.validate(value, path, ctx)
+        if not any(x != 0 for x in out):  # type: ignore[union-attr]
+            raise ctx.error(path, "a direction cannot be the zero vector", value)
+        return out
+
+
+class Struct(Spec):
+    """A mapping with known keys; unknown keys are errors with a 'did you mean' hint."""
+
+    type_name = "mapping"
+
+    def __init__(self, fields: dict[str, Field],
+                 check: Callable[[dict[str, Any], PathKey, Context], None] | None = None,
+                 note: str = ""):
+        self.fields, self.check, self.note = fields, check, note
+
+    def validate(self, value: object, path: PathKey, ctx: Context) -> object:
+        if not isinstance(value, dict):
+            raise ctx.error(path, f"expected a mapping, got {_show(value)}", value)
+        for key in value:
+            if key not in self.fields:
+                close = difflib.get_close_matches(str(key), list(self.fields), n=1, cutoff=0.6)
+                hint = (f"did you mean {close[0]!r}?" if close
+                        else "allowed keys: " + ", ".join(self.fields))
+                raise ctx.error((*path, key), f"unknown key {key!r}", key, hint=hint)
+        out: dict[str, Any] = {}
+        for key, f in self.fields.items():
+            if key in value and value[key] is not None:
+                out[key] = f.spec.validate(value[key], (*path, key), ctx)
+            elif f.required:
+                raise ctx.error((*path, key) if key in value else path,
+                                f"missing required key {key!r}" if key not in value
+                                else f"{key!r} needs a value", None,
+                                hint=f"{key}: {f.meaning}")
+            elif f.default is not _MISSING:
+                out[key] = _copy(f.default)
+        if self.check:
+            self.check(out, path, ctx)
+        return out
+
+    def docs(self, kind, path, required, default, meaning):  # type: ignore[no-untyped-def]
+        if path:
+            yield FieldDoc(kind, path, "mapping", "", None, required,
+                           meaning + (f" ({self.note})" if self.note else ""))
+        for key, f in self.fields.items():
+            sub = f"{path}.{key}" if path else key
+            yield from f.spec.docs(kind, sub, f.required, f.default, f.meaning)
+
+
+class MapOf(Spec):
+    """A mapping from free (or chosen) names to values of one spec."""
+
+    def __init__(self, value: Spec, key_name: str, keys: tuple[str, ...] | None = None,
+                 key_pattern: str | None = None, min_items: int = 0):
+        self.value, self.key_name, self.keys, self.min_items = value, key_name, keys, min_items
+        self.key_pattern = re.compile(key_pattern) if key_pattern else None
+        self.type_name = f"mapping of {key_name}" + (f" ({'|'.join(keys)})" if keys else "")
+
+    def validate(self, value: object, path: PathKey, ctx: Context) -> object:
+        if not isinstance(value, dict):
+            raise ctx.error(path, f"expected a mapping, got {_show(value)}", value)
+        if len(value) < self.min_items:
+            raise ctx.error(path, f"needs at least {self.min_items} entries, got {len(value)}",
+                            value)
+        out: dict[str, Any] = {}
+        for key, v in value.items():
+            if self.keys is not None and key not in self.keys:
+                close = difflib.get_close_matches(str(key), self.keys, n=1)
+                hint = f"did you mean {close[0]!r}?" if close else "allowed: " + ", ".join(
+                    self.keys)
+                raise ctx.error((*path, key), f"unknown {self.key_name} {key!r}", key, hint=hint)
+            if self.key_pattern and not self.key_pattern.fullmatch(str(key)):
+                raise ctx.error((*path, key), f"{key!r} is not a valid {self.key_name}", key)
+            out[key] = self.value.validate(v, (*path, key), ctx)
+        return out
+
+    def docs(self, kind, path, required, default, meaning):  # type: ignore[no-untyped-def]
+        yield FieldDoc(kind, path, self.type_name, "", None if default is _MISSING else default,
+                       required, meaning)
+        yield from self.value.docs(kind, f"{path}.<{self.key_name}>", False, _MISSING,
+                                   f"one {self.key_name}")
+
+
+class Either(Spec):
+    """One of several specs, chosen by the YAML type of the value (list, map, str, number)."""
+
+    def __init__(self, options: dict[str, Spec]):
+        self.options = options
+        self.type_name = " or ".join(s.type_name for s in options.values())
+        self.unit = next((s.unit for s in options.values() if s.unit), "")
+
+    @staticmethod
+    def _kind(value: object) -> str:
+        if isinstance(value, list):
+            return "list"
+        if isinstance(value, dict):
+            return "map"
+        if isinstance(value, str):
+            return "str"
+        return "number" if _is_number(value) else type(value).__name__
+
+    def validate(self, value: object, path: PathKey, ctx: Context) -> object:
+        spec = self.options.get(self._kind(value))
+        if spec is None:
+            raise ctx.error(path, f"expected {self.type_name}, got {_show(value)}", value)
+        return spec.validate(value, path, ctx)
+
+    def docs(self, kind, path, required, default, meaning):  # type: ignore[no-untyped-def]
+        yield FieldDoc(kind, path, self.type_name, self.unit,
+                       None if default is _MISSING else default, required, meaning)
+        for k, spec in self.options.items():
+            if isinstance(spec, Struct):
+                yield from (d for d in spec.docs(kind, f"{path}{{{k}}}", False, _MISSING, "")
+                            if d.path != f"{path}{{{k}}}")
+
+
+class Tagged(Spec):
+    """A one-key mapping whose key chooses the spec: ``- acquire: {...}``."""
+
+    def __init__(self, kinds: dict[str, Spec], what: str):
+        self.kinds, self.what = kinds, what
+        self.type_name = f"one-key mapping ({'|'.join(kinds)})"
+
+    def validate(self, value: object, path: PathKey, ctx: Context) -> object:
+        if not isinstance(value, dict) or len(value) != 1:
+            raise ctx.error(path, f"each {self.what} is a one-key mapping such as "
+                            f"'- {next(iter(self.kinds))}: {{...}}', got {_show(value)}", value)
+        (key, body), = value.items()
+        if key not in self.kinds:
+            close = difflib.get_close_matches(str(key), list(self.kinds), n=1)
+            hint = f"did you mean {close[0]!r}?" if close else "choose " + ", ".join(self.kinds)
+            raise ctx.error((*path, key), f"unknown {self.what} {key!r}", key, hint=hint)
+        return {key: self.kinds[key].validate({} if body is None else body, (*path, key), ctx)}
+
+    def docs(self, kind, path, required, default, meaning):  # type: ignore[no-untyped-def]
+        yield FieldDoc(kind, path, self.type_name, "", None, required, meaning)
+        for k, spec in self.kinds.items():
+            yield from spec.docs(kind, f"{path}.{k}", False, _MISSING, f"a {k} {self.what}")
+
+
+def _copy(v: object) -> object:
+    if isinstance(v, list):
+        return [_copy(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _copy(x) for k, x in v.items()}
+    return v
+
+
+# --- bench file ----------------------------------------------------------------------------
+_DRIVER = r"[a-z0-9][a-z0-9_.-]*|[A-Za-z_][\w.]*:[A-Za-z_]\w*"
+
+
+def _pose(meaning: str) -> Field:
+    return Field(Struct({
+        "rotvec_deg": Field(Vec(3, "deg"), "rotation vector (axis × angle), degrees",
+                            default=[0.0, 0.0, 0.0]),
+        "translation_m": Field(Vec(3, "m"), "origin of the child frame in the parent", True),
+    }), meaning, True)
+
+
+def _check_optics(v: dict[str, Any], path: PathKey, ctx: Context) -> None:
+    has_omega = "omega_det_sr" in v
+    has_pin = "pinhole_diameter_m" in v or "focal_length_m" in v
+    if has_omega == has_pin:
+        raise ctx.error(path, "give either omega_det_sr or pinhole_diameter_m + focal_length_m"
+                        + (" (not both)" if has_omega else ""), None,
+                        hint="the detector solid angle is a required ASTM E2387 item")
+    if has_pin:
+        for k in ("pinhole_diameter_m", "focal_length_m"):
+            if k not in v:
+                raise ctx.error(path, f"missing {k!r} (needed with the pin-hole form)", None)
+        if v["pinhole_diameter_m"] >= 2 * v["focal_length_m"]:
+            raise ctx.error((*path, "pinhole_diameter_m"),
+                            "pin-hole larger than twice the focal length", v["pinhole_diameter_m"])
+
+
+_DEFAULT_BETAS = [10.0, 30.0, 50.0, 70.0, 90.0, 110.0, 130.0, 150.0, 170.0]
+
+BENCH = Struct({
+    "name": Field(Text(), "bench name (default: the file name without extension)"),
+    "extends": Field(Text(what="path"), "bench file whose sections this file inherits (relative "
+                     "to this file); a section given here replaces the inherited one whole"),
+    "visa_library": Field(Text(what="pyvisa library"), "pyvisa backend: '@py', or "
+                          "'<file>@sim' (file relative to this bench file) for pyvisa-sim",
+                          default="@py"),
+    "instruments": Field(MapOf(Struct({
+        "driver": Field(Text(pattern=_DRIVER, what="driver name"),
+                        "short name (sim, ur, esp301, keithley6485, leica-emscon) or "
+                        "package.module:Class", True),
+        "address": Field(Text(), "VISA resource or twin:// address", default=""),
+        "options": Field(Free(), "driver-specific keyword options", default={}),
+    }), "role", keys=ROLES), "instrument role -> driver and address", default={}),
+    "geometry": Field(Struct({
+        "s0_in_tracker": _pose("S0 in the tracker frame T (approximate: used to point the beam)"),
+        "s1_in_s0": _pose("robot base S1 in S0 (nominal)"),
+        "tool": _pose("sample frame S3 in the flange S2 (nominal)"),
+        "home": _pose("flange S2 in S1 at the robot's home"),
+        "smrs": Field(MapOf(MapOf(Vec(3, "m"), "smr", key_pattern=r"[^\s]+", min_items=3),
+                            "frame", key_pattern=r"S[0-3]"),
+                      "frame -> SMR name -> nominal xyz in that frame (m); S0, S1, S3 required, "
+                      "at least 3 non-collinear SMRs each", True),
+        "detector": Field(Struct({
+            "smr": Field(Text(), "name of the SMR on the detector block", True),
+            "radius_m": Field(Num("m", 0, lo_open=True), "distance of that SMR from the axis",
+                              True),
+            "centre_s0_m": Field(Vec(3, "m"), "nominal rotation centre in S0", True),
+            "axis_s0": Field(Vec(3, "", nonzero=True), "nominal rotation axis in S0", True),
+            "characterisation_betas_deg": Field(
+                ListOf(Num("deg", -360, 360), 3), "stage angles of the circle fit and α(β)",
+                default=_DEFAULT_BETAS),
+        }), "detector block on the rotation stage", True),
+        "incident_s0": Field(Vec(3, "", nonzero=True),
+                             "nominal V_incident in S0 (from the sample towards the source)", True),
+    }), "nominal bench geometry (BenchGeometry)"),
+    "optics": Field(Struct({
+        "omega_det_sr": Field(Num("sr", 0, 2 * math.pi, lo_open=True), "detector solid angle"),
+        "pinhole_diameter_m": Field(Num("m", 0, lo_open=True), "pin-hole diameter"),
+        "focal_length_m": Field(Num("m", 0, lo_open=True), "OAP focal length"),
+        "wavelength_m": Field(Num("m", 0, lo_open=True), "source wavelength (null = not recorded)"),
+        "bandwidth_m": Field(Num("m", 0), "source bandwidth (null = not recorded)"),
+        "incident_polarisation": Field(Text(), "incident polarisation", default="unpolarised"),
+        "detected_polarisation": Field(Text(), "analyser polarisation", default="unpolarised"),
+        "spot_diameter_m": Field(Num("m", 0), "beam spot diameter on the sample", default=0.0),
+    }, check=_check_optics, note="omega_det_sr, or pinhole_diameter_m + focal_length_m"),
+        "detector and source facts (BenchOptics, ASTM E2387 metadata)"),
+    "characterisation_file": Field(Text(what="path"), "V_incident / V_observation(β) measured "
+                                   "with a theodolite (real bench; relative to this file)"),
+    "limits": Field(Free(), "safety limits (validated by the safety layer)", default={}),
+    "twin": Field(Free(), "twin physics parameters (validated by sim.twin)"),
+})
+
+# --- sequence file -------------------------------------------------------------------------
+_THETA = Num("deg", 0, 90, hi_open=True)
+_PHI = Num("deg", -360, 360)
+
+
+def _axis(elem: Num, meaning: str, default: object = _MISSING, required: bool = False) -> Field:
+    rng = Struct({
+        "start": Field(elem, "first value", True),
+        "stop": Field(elem, "last value (included when start + k·step reaches it)", True),
+        "step": Field(Num("deg", 0, lo_open=True), "increment", True),
+    }, check=_check_range)
+    return Field(Either({"list": ListOf(elem, 1), "number": elem, "map": rng}), meaning,
+                 required, default)
+
+
+def _check_range(v: dict[str, Any], path: PathKey, ctx: Context) -> None:
+    if v["stop"] < v["start"]:
+        raise ctx.error((*path, "stop"), f"stop {v['stop']:g} is below start {v['start']:g}",
+                        v["stop"])
+    if (v["stop"] - v["start"]) / v["step"] > 100_000:
+        raise ctx.error((*path, "step"), "the range has more than 100000 values", v["step"])
+
+
+def _check_fields_or_grid(v: dict[str, Any], path: PathKey, ctx: Context) -> None:
+    if ("fields" in v) == ("grid" in v):
+        raise ctx.error(path, "give either `fields:` or `grid:`" + (" (not both)"
+                        if "fields" in v else ""), None)
+
+
+GRID = Struct({
+    "theta_i_deg": _axis(_THETA, "incidence polar angles θi", required=True),
+    "phi_i_deg": _axis(_PHI, "incidence azimuths φi", default=[0.0]),
+    "theta_s_deg": _axis(_THETA, "scatter polar angles θs", required=True),
+    "phi_s_deg": _axis(_PHI, "scatter azimuths φs", default=[180.0]),
+}, note="each axis a list, a number or {start, stop, step}; expanded as the cartesian "
+        "product θi (outermost), φi, θs, φs (innermost)")
+
+_FIELD = Tuple((_THETA, _PHI, _THETA, _PHI), ("θi", "φi", "θs", "φs"), "deg")
+_FIELDS = Field(ListOf(_FIELD, 1), "explicit fields [θi, φi, θs, φs] in degrees "
+                "(θ in [0, 90), φ in [-360, 360])")
+_SAMPLES = Struct({"samples": Field(Num("", 1, 100_000, integer=True), "readings", default=10)})
+
+SEQUENCE = Struct({
+    "name": Field(Text(), "sequence name (default: the file name without extension)"),
+    "sample": Field(Struct({
+        "id": Field(Text(pattern=r"\S.*", what="non-empty id"), "sample identification", True),
+        "orientation_mark": Field(Text(), "fiducial defining the S3 +X axis", default=""),
+        "description": Field(Text(), "free text", default=""),
+    }), "the sample (ASTM E2387 items)", True),
+    "operator": Field(Text(), "who runs it", default=""),
+    "phases": Field(ListOf(Tagged({
+        "characterise": Struct({
+            "smr_samples": Field(Num("", 1, 1000, integer=True), "tracker shots per SMR",
+                                 default=1),
+            "betas_deg": Field(ListOf(Num("deg", -360, 360), 3),
+                               "stage angles (default: the bench geometry's)"),
+        }),
+        "calibrate": Struct({
+            "fields": _FIELDS,
+            "grid": Field(GRID, "field grid"),
+            "tolerance_arcsec": Field(Num("arcsec", 0, lo_open=True),
+                                      "stop iterating below this orientation error", default=20.0),
+            "max_iterations": Field(Num("", 1, 100, integer=True), "fine-control iterations",
+                                    default=3),
+            "smr_samples": Field(Num("", 1, 1000, integer=True), "tracker shots per SMR",
+                                 default=1),
+        }, check=_check_fields_or_grid),
+        "acquire": Struct({
+            "fields": _FIELDS,
+            "grid": Field(GRID, "field grid"),
+            "samples": Field(Num("", 1, 100_000, integer=True), "radiometer readings per point",
+                             default=5),
+            "nplc": Field(Num("PLC", 0.01, 60), "radiometer integration time", default=1.0),
+            "range_a": Field(Either({"str": Text(("auto",)), "number": Num("A", 0, lo_open=True)}),
+                             "radiometer range", default="auto"),
+            "calibration": Field(Text(what="'this', 'none' or a run folder"),
+                                 "compensation table: from this run's calibrate phase, none, or "
+                                 "an earlier run folder (relative to the sequence file)",
+                                 default="this"),
+            "compensation": Field(Text(("nearest", "idw")), "compensation lookup",
+                                  default="nearest"),
+            "reference": Field(_SAMPLES, "source reference S_src", default={"samples": 10}),
+            "dark": Field(_SAMPLES, "dark reading", default={"samples": 10}),
+        }, check=_check_fields_or_grid),
+    }, "phase"), 1), "the phases, run in order", True),
+})
+
+KINDS = {"bench": BENCH, "sequence": SEQUENCE}
+
+
+def validate(kind: str, doc: Document,
+             file_of: Callable[[PathKey], Document] | None = None) -> dict[str, Any]:
+    """Validate ``doc`` against the ``kind`` table; returns the data with defaults filled."""
+    ctx = Context(doc, file_of)
+    data = {} if doc.data is None else doc.data
+    if not isinstance(data, dict):
+        raise ctx.error((), f"a {kind} file is a mapping of sections, got {_show(data)}", None)
+    return KINDS[kind].validate(data, (), ctx)  # type: ignore[return-value]
+
+
+def schema_fields() -> list[FieldDoc]:
+    """Every field of both file kinds (the table behind :func:`schema_text`)."""
+    out: list[FieldDoc] = []
+    for kind, spec in KINDS.items():
+        out.extend(spec.docs(kind, "", False, _MISSING, ""))
+    return out
+
+
+def schema_text() -> str:
+    """The field table as aligned text (for `bsdf-bench` help and the docs)."""
+    lines: list[str] = []
+    for kind in KINDS:
+        lines.append(f"# {kind} file")
+        for f in (d for d in schema_fields() if d.kind == kind):
+            req = "required" if f.required else (
+                f"default {f.default!r}" if f.default is not None else "optional")
+            unit = f" [{f.unit}]" if f.unit else ""
+            lines.append(f"{f.path}: {f.type}{unit}; {req}. {f.meaning}".rstrip(". ") + ".")
+        lines.append("")
+    return "\n".join(lines)

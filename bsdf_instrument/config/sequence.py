@@ -1,0 +1,115 @@
+"""Sequence files: the sample, the operator and the phases of a run (see docs/files.md).
+
+``load_sequence(path)`` validates against :data:`~bsdf_instrument.config.schema.SEQUENCE` and
+expands every ``grid:`` into an (N, 4) array of fields (θi, φi, θs, φs) in radians. Expansion
+order is the cartesian product with θi outermost, then φi, θs, and φs innermost (so the detector
+sweeps θs for one incidence before the sample moves to the next); explicit ``fields:`` keep their
+order. A ``{start, stop, step}`` axis is start, start+step, ... up to stop inclusive (stop is
+included when it lies within 1e-9·step of a step).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import schema
+from .yamlio import load_file
+
+MAX_FIELDS = 1_000_000
+_AXES = ("theta_i_deg", "phi_i_deg", "theta_s_deg", "phi_s_deg")
+
+
+@dataclass(frozen=True, eq=False)
+class PhaseSpec:
+    """One phase: ``kind`` (characterise|calibrate|acquire), validated ``params`` (file units,
+    defaults filled), ``fields`` (N, 4) rad or None, and ``label``: the kind, suffixed with
+    ``-2``, ``-3`` ... when a kind repeats (the run store's phase key)."""
+
+    kind: str
+    params: dict[str, Any]
+    fields: NDArray[np.float64] | None
+    label: str
+    index: int
+
+
+@dataclass(frozen=True, eq=False)
+class SequenceConfig:
+    name: str
+    path: Path
+    text: str
+    sample: dict[str, Any]
+    operator: str
+    phases: tuple[PhaseSpec, ...]
+    config_hash: str
+    data: dict[str, Any]
+
+    def phase(self, label: str) -> PhaseSpec:
+        for p in self.phases:
+            if p.label == label:
+                return p
+        raise KeyError(label)
+
+
+def expand_axis(axis: object) -> NDArray[np.float64]:
+    """A grid axis (number, list, or {start, stop, step}) → its values in degrees."""
+    if isinstance(axis, dict):
+        start, stop, step = float(axis["start"]), float(axis["stop"]), float(axis["step"])
+        n = int(np.floor((stop - start) / step + 1e-9)) + 1
+        return start + step * np.arange(n)
+    if isinstance(axis, list):
+        return np.asarray(axis, float)
+    return np.asarray([axis], float)
+
+
+def expand_grid(grid: dict[str, Any]) -> NDArray[np.float64]:
+    """Cartesian product θi (outermost), φi, θs, φs (innermost) → (N, 4) degrees."""
+    axes = [expand_axis(grid[k]) for k in _AXES]
+    mesh = np.meshgrid(*axes, indexing="ij")
+    return np.stack([m.ravel() for m in mesh], axis=-1)
+
+
+def load_sequence(path: str | Path) -> SequenceConfig:
+    """Load and validate a sequence file, expanding its grids; errors are ConfigurationErrors."""
+    p = Path(path)
+    doc = load_file(p)
+    data = schema.validate("sequence", doc)
+    ctx = schema.Context(doc)
+    phases: list[PhaseSpec] = []
+    counts: dict[str, int] = {}
+    for i, entry in enumerate(data["phases"]):
+        (kind, params), = entry.items()
+        counts[kind] = counts.get(kind, 0) + 1
+        label = kind if counts[kind] == 1 else f"{kind}-{counts[kind]}"
+        fields = None
+        if "grid" in params:
+            sizes = [expand_axis(params["grid"][k]).size for k in _AXES]
+            if int(np.prod(sizes, dtype=float)) > MAX_FIELDS:
+                raise ctx.error(("phases", i, kind, "grid"),
+                                f"the grid has {int(np.prod(sizes, dtype=float))} fields, more "
+                                f"than {MAX_FIELDS}", sizes, hint="use coarser steps")
+            fields = np.radians(expand_grid(params["grid"]))
+        elif "fields" in params:
+            fields = np.radians(np.asarray(params["fields"], float).reshape(-1, 4))
+        cal = params.get("calibration")
+        if isinstance(cal, str) and cal not in ("this", "none"):
+            q = Path(cal)
+            params["calibration"] = str(q if q.is_absolute() else (p.parent / q))
+        phases.append(PhaseSpec(kind, params, fields, label, i))
+    canonical = json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+    return SequenceConfig(
+        name=data.get("name") or p.stem,
+        path=p,
+        text=doc.text,
+        sample=data["sample"],
+        operator=data["operator"],
+        phases=tuple(phases),
+        config_hash=hashlib.sha256(canonical.encode()).hexdigest(),
+        data=data,
+    )

@@ -1,0 +1,251 @@
+"""Safe YAML loading that remembers where every key and item came from.
+
+The text is *composed* into nodes with ``yaml.SafeLoader`` and the nodes are turned into plain
+Python values here, so nothing is ever evaluated: only the YAML core scalar types (null, bool,
+int, float, str; timestamps are kept as their text) are accepted, and any other tag
+(``!!python/object``, ``!!binary``, custom tags) is an error. Every mapping key and sequence item
+gets the 1-based line it starts on, keyed by its path (``("phases", 2, "acquire")``), so the
+validator can name ``file:line``. Duplicate keys, merge keys (``<<``), recursive aliases, deep
+nesting and oversized files are refused with a :class:`~drivers.errors.ConfigurationError`.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
+
+from drivers.errors import ConfigurationError
+
+MAX_BYTES = 1024 * 1024  # a bench or sequence file is a few kB; 1 MiB is far beyond any real one
+MAX_DEPTH = 64
+MAX_VALUES = 200_000  # bounds alias expansion ("billion laughs")
+
+PathKey = tuple[str | int, ...]
+
+_CORE = "tag:yaml.org,2002:"
+_NUMBER = re.compile(r"[-+]?(\d+(\.\d*)?|\.\d+)([eE][-+]?\d+)?")
+
+
+def dotted(path: PathKey) -> str:
+    """``("phases", 2, "acquire", "grid")`` → ``"phases[2].acquire.grid"``."""
+    out = ""
+    for part in path:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + part
+    return out
+
+
+@dataclass(frozen=True)
+class Document:
+    """Plain data from one YAML file plus the line of every key/item path."""
+
+    data: object
+    lines: dict[PathKey, int] = field(default_factory=dict)
+    file: str = "<string>"
+    text: str = ""
+
+    def line_of(self, path: PathKey) -> int | None:
+        """The line of ``path``, or of its nearest ancestor that has one."""
+        p = tuple(path)
+        while p:
+            if p in self.lines:
+                return self.lines[p]
+            p = p[:-1]
+        return self.lines.get((), None)
+
+
+def read_text(path: str | Path, *, max_bytes: int = MAX_BYTES) -> str:
+    """Read a UTF-8 configuration file, refusing missing, oversized or non-text files."""
+    p = Path(path)
+    try:
+        size = p.stat().st_size
+    except OSError as exc:
+        raise ConfigurationError(f"cannot read the file: {exc.strerror or exc}", file=str(p),
+                                 hint="check the path") from None
+    if size > max_bytes:
+        raise ConfigurationError(f"file is {size} bytes, more than the {max_bytes}-byte limit",
+                                 file=str(p), value=size,
+                                 hint="a bench or sequence file is a few kB: is it the right file?")
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise ConfigurationError(f"cannot read the file: {exc.strerror or exc}", file=str(p),
+                                 hint="check the path and permissions") from None
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ConfigurationError(f"not UTF-8 text (byte {exc.start})", file=str(p),
+                                 hint="save the file as UTF-8") from None
+
+
+def load_file(path: str | Path, *, max_bytes: int = MAX_BYTES) -> Document:
+    """Read and parse one file (see :func:`load_text`)."""
+    return load_text(read_text(path, max_bytes=max_bytes), file=str(path), max_bytes=max_bytes)
+
+
+def load_text(text: str, *, file: str = "<string>", max_bytes: int = MAX_BYTES) -> Document:
+    """Parse YAML text into a :class:`Document`; every failure is a ConfigurationError."""
+    if len(text.encode("utf-8", "surrogatepass")) > max_bytes:
+        raise ConfigurationError(f"text is more than the {max_bytes}-byte limit", file=file)
+    if "\x00" in text:
+        raise ConfigurationError("the file contains a NUL byte; it is not a text file", file=file)
+    try:
+        loader = yaml.SafeLoader(text)
+        try:
+            node = loader.get_single_node()
+        finally:
+            loader.dispose()
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        line = mark.line + 1 if mark is not None else None
+        raise ConfigurationError(f"YAML syntax error: {exc.problem or exc.context}", file=file,
+                                 line=line, hint="fix the YAML syntax at that line") from None
+    except yaml.YAMLError as exc:
+        raise ConfigurationError(f"YAML error: {exc}", file=file) from None
+    except RecursionError:
+        raise ConfigurationError("nesting is too deep", file=file,
+                                 hint=f"keep nesting below {MAX_DEPTH} levels") from None
+    builder = _Builder(file)
+    if node is None:
+        return Document(None, {(): 1}, file, text)
+    data = builder.build(node, (), 0)
+    builder.lines.setdefault((), node.start_mark.line + 1)
+    return Document(data, builder.lines, file, text)
+
+
+class _Builder:
+    def __init__(self, file: str) -> None:
+        self.file = file
+        self.lines: dict[PathKey, int] = {}
+        self.count = 0
+        self.active: set[int] = set()
+
+    def _err(self, node: Node, message: str, path: PathKey, hint: str | None = None) -> None:
+        raise ConfigurationError(message, file=self.file, line=node.start_mark.line + 1,
+                                 field=dotted(path) or None, hint=hint)
+
+    def build(self, node: Node, path: PathKey, depth: int) -> object:
+        self.count += 1
+        if self.count > MAX_VALUES:
+            self._err(node, f"more than {MAX_VALUES} values (alias expansion?)", path,
+                      "do not nest aliases")
+        if depth > MAX_DEPTH:
+            self._err(node, "nesting is too deep", path, f"keep nesting below {MAX_DEPTH} levels")
+        if isinstance(node, ScalarNode):
+            return self.scalar(node, path)
+        if id(node) in self.active:
+            self._err(node, "recursive alias", path, "an anchor cannot contain its own alias")
+        self.active.add(id(node))
+        try:
+            if isinstance(node, SequenceNode):
+                self._check_tag(node, "seq", path)
+                out_list: list[object] = []
+                for i, item in enumerate(node.value):
+                    self.lines.setdefault((*path, i), item.start_mark.line + 1)
+                    out_list.append(self.build(item, (*path, i), depth + 1))
+                return out_list
+            if isinstance(node, MappingNode):
+                self._check_tag(node, "map", path)
+                out: dict[str, object] = {}
+                for key_node, value_node in node.value:
+                    key = self.key(key_node, path)
+                    if key in out:
+                        self._err(key_node, f"duplicate key {key!r}", (*path, key),
+                                  f"the first {key!r} is at line {self.lines[(*path, key)]}")
+                    self.lines[(*path, key)] = key_node.start_mark.line + 1
+                    out[key] = self.build(value_node, (*path, key), depth + 1)
+                return out
+        finally:
+            self.active.discard(id(node))
+        self._err(node, f"unsupported YAML node {type(node).__name__}", path)
+        return None  # pragma: no cover
+
+    def _check_tag(self, node: Node, kind: str, path: PathKey) -> None:
+        if node.tag not in (_CORE + kind,):
+            self._err(node, f"tag {node.tag!r} is not allowed", path,
+                      "only plain YAML mappings, lists, numbers, strings and booleans")
+
+    def key(self, node: Node, path: PathKey) -> str:
+        if not isinstance(node, ScalarNode):
+            self._err(node, "a mapping key must be a plain scalar", path)
+        if node.tag == _CORE + "merge":
+            self._err(node, "merge keys ('<<') are not supported", path,
+                      "write the keys out, or use `extends:` in a bench file")
+        if node.tag.startswith("!") or not node.tag.startswith(_CORE):
+            self._err(node, f"tag {node.tag!r} is not allowed on a key", path)
+        return str(node.value)
+
+    def scalar(self, node: ScalarNode, path: PathKey) -> object:
+        try:
+            return self._scalar(node, path)
+        except (ValueError, OverflowError):
+            self._err(node, f"cannot read the scalar {node.value!r}", path)
+            return None  # pragma: no cover
+
+    def _scalar(self, node: ScalarNode, path: PathKey) -> object:
+        tag, text = node.tag, node.value
+        if tag == _CORE + "str":
+            if node.style is None and _NUMBER.fullmatch(text):
+                return _number(text)  # YAML 1.1 reads 1e-3 as a string; we read it as 0.001
+            return text
+        if tag == _CORE + "null":
+            return None
+        if tag == _CORE + "bool":
+            return text.lower() in ("true", "yes", "on", "y")
+        if tag == _CORE + "int":
+            return _int(text)
+        if tag == _CORE + "float":
+            return _float(text)
+        if tag == _CORE + "timestamp":
+            return text
+        self._err(node, f"tag {tag!r} is not allowed", path,
+                  "only plain YAML numbers, strings, booleans and null")
+        return None  # pragma: no cover
+
+
+def _number(text: str) -> int | float:
+    if re.fullmatch(r"[-+]?\d+", text):
+        return int(text)
+    return float(text)
+
+
+def _int(text: str) -> int | float:
+    t = text.replace("_", "")
+    sign = -1 if t.startswith("-") else 1
+    t = t.lstrip("+-")
+    if t.startswith("0b"):
+        return sign * int(t[2:], 2)
+    if t.startswith("0x"):
+        return sign * int(t[2:], 16)
+    if ":" in t:  # sexagesimal, YAML 1.1
+        v = 0
+        for part in t.split(":"):
+            v = v * 60 + int(part)
+        return sign * v
+    if len(t) > 1 and t.startswith("0"):
+        return sign * int(t, 8)
+    return sign * int(t)
+
+
+def _float(text: str) -> float:
+    t = text.replace("_", "").lower()
+    if t in (".inf", "+.inf"):
+        return math.inf
+    if t == "-.inf":
+        return -math.inf
+    if t == ".nan":
+        return math.nan
+    if ":" in t:
+        sign = -1.0 if t.startswith("-") else 1.0
+        v = 0.0
+        for part in t.lstrip("+-").split(":"):
+            v = v * 60 + float(part)
+        return sign * v
+    return float(t)
