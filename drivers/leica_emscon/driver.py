@@ -326,6 +326,21 @@ class EmsconTracker(DriverFactoryMixin, LaserTracker):
                           "FindReflector")
 
     def _start_measurement(self, target: str) -> TrackerPoint:
+        try:
+            return self._measure_once(target)
+        except BeamBroken:
+            self._abort_measurement()
+            raise
+
+    def _abort_measurement(self) -> None:
+        """StopMeasurement after a beam break: ends the measurement on the server and, since
+        replies come in order, drains its trailing packets (e.g. the ErrorResponseT that follows
+        a MeasStatus_NotReady event) so they cannot end the next measurement."""
+        with contextlib.suppress(BenchError):
+            self._transact(codec.pack_command(Command.STOP_MEASUREMENT),
+                           Command.STOP_MEASUREMENT)
+
+    def _measure_once(self, target: str) -> TrackerPoint:
         what = f"StartMeasurement ({target})"
         self._events.beam_lost = False  # only events from now on count against this point
         budget = self.meas_time_ms / 1000.0 + self.timeout_s

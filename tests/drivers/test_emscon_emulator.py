@@ -8,13 +8,12 @@ from __future__ import annotations
 
 import socket
 import struct
-import sys
 import time
 from collections.abc import Iterator
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conformance.tracker import TrackerConformance
 
 from drivers.clock import SYSTEM_CLOCK, ManualClock
 from drivers.errors import (
@@ -30,9 +29,6 @@ from sim.emulators.emscon import (
     ReflectorField,
     make_tracker_emulator,
 )
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ for the conformance base
-from conformance.tracker import TrackerConformance
 
 TRUTH = {name: np.array(xyz) for name, xyz in DEFAULT_REFLECTORS.items()}
 
@@ -113,6 +109,8 @@ def test_beam_break_fault(emulator: EmsconEmulator, tracker: EmsconTracker, when
     emulator.faults.arm("beam_break", when=when)
     with pytest.raises(BeamBroken):
         tracker.measure("SMR1", near=TRUTH["SMR1"])
+    # no GoPosition in between: nothing of the aborted measurement may end this one
+    assert tracker.measure("SMR1").target == "SMR1"
     p = tracker.measure("SMR3", near=TRUTH["SMR3"])  # recovers; no stale result
     assert np.linalg.norm(p.xyz - TRUTH["SMR3"]) < 1e-4
 

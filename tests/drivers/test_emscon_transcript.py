@@ -192,10 +192,12 @@ def test_unsolicited_packets_between_replies_are_consumed() -> None:
     ids=["meas-status-not-ready", "error-response", "busy-then-error"],
 )
 def test_beam_break_during_measurement(after_ack: bytes) -> None:
-    script = [SET_UNITS, *CONFIGURE, (ct(49), rt(49) + after_ack)]
-    drv, _ = connected(script)
+    script = [SET_UNITS, *CONFIGURE, (ct(49), rt(49) + after_ack),
+              (ct(52), error_response(49, 10004) + rt(52))]  # trailing error drained by Stop
+    drv, fake = connected(script)
     with pytest.raises(BeamBroken):
         drv.measure("SMR1")
+    assert fake.written[-1] == ct(52) and not fake.buffer
 
 
 @pytest.mark.parametrize("status", [10004, 10009, 10014])
