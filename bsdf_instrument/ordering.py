@@ -1,0 +1,249 @@
+"""Motion-aware field ordering: visit the fields of a plan in an order that takes less bench time.
+
+What the geometry allows: the two-rotation alignment puts V_inc on V_incident, then turns the
+sample about V_incident until the plane (V_inc, V_obs) contains V_observation(β). Two fields share
+one sample pose exactly when they share V_inc and that plane (with the same sense): in-plane
+fields of one incidence, every θs of one φs at normal incidence, repeated fields. Those differ in
+β only, so the stage alone serves them. Every other field needs a robot move — a rotation about
+the beam, with settling and a new tracker measurement, the dominant cost of a point.
+
+The method, on the commanded flange poses (``plan.flange_rotation_s1`` / ``_translation_s1``, so
+compensation corrections are respected):
+
+1. group fields whose commanded poses coincide (within the time model's no-move thresholds);
+   inside a group the stage sweeps β monotonically, up or down (boustrophedon), entering at the
+   end nearest to where the stage is;
+2. order the groups by a greedy nearest-neighbour tour on the time model's transition cost
+   (max(robot, stage) + tracker), candidates proposed by a KD-tree on a pose embedding so that
+   100 000 groups need no N×N matrix;
+3. improve the tour by 2-opt segment reversals (exact for oriented groups: reversing a segment
+   reverses each group's sweep and keeps its inner transitions) when the groups are few enough;
+4. keep the file order instead if the time model says it is not slower (so the result is never
+   worse than the file).
+
+Deterministic: no randomness, ties broken by index. Pure computation, no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from bsdf_instrument.planning import FieldPlan
+from bsdf_instrument.timing import (
+    DEFAULT_TIME_MODEL,
+    BenchTimeModel,
+    robot_move_time,
+    robot_moves,
+    rotation_angle_between,
+    sequence_time,
+    stage_move_time,
+)
+
+Arr = NDArray[np.float64]
+Idx = NDArray[np.int64]
+
+METHODS = ("motion", "file")
+
+
+def pose_groups(plan: FieldPlan, model: BenchTimeModel = DEFAULT_TIME_MODEL) -> Idx:
+    """Group id per field (N,): fields with the same commanded flange pose share an id.
+
+    Poses are binned at a quarter of the no-move thresholds, so members of one group are never
+    a robot move apart. Ids are numbered by first appearance in the file.
+    """
+    n = len(plan)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    rot_bin = max(model.robot_min_move_rad, 1e-12) / 4.0
+    pos_bin = max(model.robot_min_move_m, 1e-12) / 4.0
+    keys = np.concatenate([
+        np.round(plan.flange_rotation_s1.reshape(n, 9) / rot_bin),
+        np.round(plan.flange_translation_s1 / pos_bin),
+    ], axis=1).astype(np.int64)
+    _, inverse = np.unique(keys, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    first = np.full(int(inverse.max()) + 1, n, dtype=np.int64)
+    np.minimum.at(first, inverse, np.arange(n))
+    rank = np.empty_like(first)
+    rank[np.argsort(first, kind="stable")] = np.arange(first.size)
+    return rank[inverse]
+
+
+def _transition(
+    model: BenchTimeModel, Ra: Arr, ta: Arr, ba: Arr, Rb: Arr, tb: Arr, bb: Arr
+) -> Arr:
+    """Cost (s) of moving from (pose a, β a) to (pose b, β b), readings excluded: the concurrent
+    move plus the tracker measurement a robot move requires. Symmetric in a and b."""
+    robot = robot_move_time(Ra, ta, Rb, tb, model)
+    stage = stage_move_time(ba, bb, model)
+    moved = robot_moves(rotation_angle_between(Ra, Rb), np.linalg.norm(tb - ta, axis=-1), model)
+    return np.maximum(robot, stage) + np.where(moved, model.tracker_measure_s, 0.0)
+
+
+class _Groups:
+    """Per-group pose and β range, with members sorted by β."""
+
+    def __init__(self, plan: FieldPlan, gid: Idx) -> None:
+        n = len(plan)
+        self.members = np.lexsort((np.arange(n), plan.beta, gid))  # by group, then β, then index
+        counts = np.bincount(gid)
+        self.bounds = np.concatenate([[0], np.cumsum(counts)])
+        head = self.members[self.bounds[:-1]]
+        self.R = plan.flange_rotation_s1[head]
+        self.t = plan.flange_translation_s1[head]
+        self.lo = plan.beta[head]
+        self.hi = plan.beta[self.members[self.bounds[1:] - 1]]
+
+    def __len__(self) -> int:
+        return int(self.lo.size)
+
+    def ends(self, forward: NDArray[np.bool_]) -> tuple[Arr, Arr]:
+        """(entry β, exit β) per group for the given sweep directions."""
+        return np.where(forward, self.lo, self.hi), np.where(forward, self.hi, self.lo)
+
+    def expand(self, tour: Idx, forward: NDArray[np.bool_]) -> Idx:
+        parts = []
+        for g, fw in zip(tour.tolist(), forward.tolist(), strict=True):
+            seg = self.members[self.bounds[g]:self.bounds[g + 1]]
+            parts.append(seg if fw else seg[::-1])
+        return np.concatenate(parts).astype(np.int64)
+
+
+def _embedding(groups: _Groups, model: BenchTimeModel, beta: Arr) -> Arr:
+    """Points whose Euclidean distances approximate move durations (s): ‖ΔR‖_F ≈ √2·angle."""
+    g = len(groups)
+    return np.concatenate([
+        groups.R.reshape(g, 9) / (math.sqrt(2.0) * model.robot_angular_speed_rad_s),
+        groups.t / model.robot_linear_speed_m_s,
+        (beta / model.stage_speed_rad_s)[:, None],
+    ], axis=1)
+
+
+def _nearest_neighbour_tour(
+    groups: _Groups, model: BenchTimeModel, start: int, k: int
+) -> tuple[Idx, NDArray[np.bool_]]:
+    """Greedy tour from ``start``: each step goes to the unvisited group (and sweep direction)
+    with the smallest transition cost among the KD-tree's nearest candidates."""
+    g = len(groups)
+    tree = cKDTree(_embedding(groups, model, 0.5 * (groups.lo + groups.hi)))
+    visited = np.zeros(g, dtype=bool)
+    tour = np.empty(g, dtype=np.int64)
+    forward = np.ones(g, dtype=bool)
+    cur, beta = start, float(groups.hi[start])
+    visited[cur] = True
+    tour[0] = cur
+    for step in range(1, g):
+        q = _embedding_point(groups, model, cur, beta)
+        cand = np.zeros(0, dtype=np.int64)
+        for kk in (k, 8 * k):
+            if kk >= g - step + 1 and kk != k:
+                break
+            _, ii = tree.query(q, k=min(kk, g))
+            ii = np.atleast_1d(ii)
+            cand = ii[~visited[ii]]
+            if cand.size:
+                break
+        if cand.size == 0:
+            cand = np.flatnonzero(~visited)
+        Ra, ta = groups.R[cur], groups.t[cur]
+        c_lo = _transition(model, Ra, ta, np.float64(beta), groups.R[cand], groups.t[cand],
+                           groups.lo[cand])
+        c_hi = _transition(model, Ra, ta, np.float64(beta), groups.R[cand], groups.t[cand],
+                           groups.hi[cand])
+        fw = c_lo <= c_hi
+        cost = np.where(fw, c_lo, c_hi)
+        best = np.flatnonzero(cost == cost.min())
+        pick = best[np.argmin(cand[best])]
+        cur = int(cand[pick])
+        forward[step] = bool(fw[pick])
+        beta = float(groups.hi[cur] if fw[pick] else groups.lo[cur])
+        visited[cur] = True
+        tour[step] = cur
+    return tour, forward
+
+
+def _embedding_point(groups: _Groups, model: BenchTimeModel, g: int, beta: float) -> Arr:
+    return np.concatenate([
+        groups.R[g].reshape(9) / (math.sqrt(2.0) * model.robot_angular_speed_rad_s),
+        groups.t[g] / model.robot_linear_speed_m_s,
+        [beta / model.stage_speed_rad_s],
+    ])
+
+
+def _two_opt(
+    groups: _Groups, model: BenchTimeModel, tour: Idx, forward: NDArray[np.bool_],
+    max_passes: int,
+) -> tuple[Idx, NDArray[np.bool_]]:
+    """2-opt on the open path of oriented groups (first group fixed): reverse positions
+    i+1..j when the two new transitions cost less than the two old ones (j = i+1 flips one
+    group's sweep)."""
+    tour, forward = tour.copy(), forward.copy()
+    g = tour.size
+    for _ in range(max_passes):
+        improved = False
+        for i in range(g - 1):
+            entry, exit_ = groups.ends(forward)
+            R, t = groups.R[tour], groups.t[tour]
+            b_in, b_out = entry[tour], exit_[tour]
+            j = np.arange(i + 1, g)
+            old1 = _transition(model, R[i], t[i], b_out[i], R[i + 1], t[i + 1], b_in[i + 1])
+            new1 = _transition(model, R[i], t[i], b_out[i], R[j], t[j], b_out[j])
+            jn = j[:-1]  # j + 1 exists
+            old2 = np.zeros(j.size)
+            new2 = np.zeros(j.size)
+            old2[:-1] = _transition(model, R[jn], t[jn], b_out[jn], R[jn + 1], t[jn + 1],
+                                    b_in[jn + 1])
+            new2[:-1] = _transition(model, R[i + 1], t[i + 1], b_in[i + 1], R[jn + 1],
+                                    t[jn + 1], b_in[jn + 1])
+            gain = old1 + old2 - new1 - new2
+            best = int(np.argmax(gain))
+            if gain[best] > 1e-9:
+                jj = int(j[best])
+                seg = slice(i + 1, jj + 1)
+                tour[seg] = tour[seg][::-1]
+                forward[seg] = ~forward[seg][::-1]
+                improved = True
+        if not improved:
+            break
+    return tour, forward
+
+
+def order_fields(
+    plan: FieldPlan,
+    time_model: BenchTimeModel = DEFAULT_TIME_MODEL,
+    method: str = "motion",
+    *,
+    candidates: int = 16,
+    two_opt_max_groups: int = 1500,
+    two_opt_passes: int = 4,
+) -> Idx:
+    """A permutation of ``range(len(plan))``: the order in which to visit the fields.
+
+    ``method="file"`` keeps the file order; ``"motion"`` groups fields sharing a flange pose,
+    sweeps β inside each group and tours the groups (nearest neighbour over ``candidates``
+    KD-tree neighbours, then 2-opt when there are at most ``two_opt_max_groups`` groups). The
+    motion order is returned only when the time model rates it faster than the file order.
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown ordering method {method!r}; choose one of {METHODS}")
+    n = len(plan)
+    file_order = np.arange(n, dtype=np.int64)
+    if method == "file" or n < 2:
+        return file_order
+    gid = pose_groups(plan, time_model)
+    groups = _Groups(plan, gid)
+    start = int(gid[0])
+    if len(groups) == 1:
+        tour, forward = np.array([start], dtype=np.int64), np.ones(1, dtype=bool)
+    else:
+        tour, forward = _nearest_neighbour_tour(groups, time_model, start, max(1, candidates))
+        if len(groups) <= two_opt_max_groups:
+            tour, forward = _two_opt(groups, time_model, tour, forward, two_opt_passes)
+    order = groups.expand(tour, forward)
+    if sequence_time(plan, order, time_model) < sequence_time(plan, file_order, time_model):
+        return order
+    return file_order
