@@ -297,7 +297,8 @@ class URController:
             now = self.now()
             handler = self._DASHBOARD.get(cmd)
             if handler is None:
-                return f"could not understand: '{cmd}'", False  # [U] exact wording
+                shown = "".join(c if c.isascii() and c.isprintable() else "?" for c in cmd[:200])
+                return f"could not understand: '{shown}'", False  # [U] exact wording
             return handler(self, now)
 
     def _d_version(self, now: float) -> tuple[str, bool]:

@@ -6,9 +6,12 @@ import struct
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from drivers.clock import ManualClock
 from drivers.errors import (
+    BenchError,
     ConfigurationError,
     InstrumentFault,
     LimitViolation,
@@ -19,6 +22,7 @@ from drivers.errors import (
 )
 from drivers.interfaces import Pose
 from drivers.registry import DriverContext, create
+from drivers.universal_robots.dashboard import BANNER
 from drivers.universal_robots.driver import RECIPE, URRobot
 from drivers.universal_robots.rtde import OUTPUT_TYPES, Recipe
 
@@ -254,3 +258,34 @@ def test_nan_pose_is_a_protocol_error():
     robot, _, _, _ = make_robot(states=[state([0, 0, float("nan"), 0, 0, 0])])
     with pytest.raises(ProtocolError, match="not finite"):
         robot.current_pose()
+
+
+class GarbageRTDE(FakeRTDE):
+    """Answers every start with a data package whose payload is ``garbage``."""
+
+    def __init__(self, garbage: bytes):
+        super().__init__([state()])
+        self.garbage = garbage
+        self.connected = False
+
+    def write_raw(self, data: bytes) -> None:
+        if data[2] == ord("S") and self.connected:
+            self.buffer += b"\x00\x04S\x01" + struct.pack(">HB", 3 + len(self.garbage), 85)
+            self.buffer += self.garbage + b"\x00\x04P\x01"
+        else:
+            super().write_raw(data)
+
+
+@given(st.binary(max_size=200))
+def test_malformed_data_packages_raise_only_our_errors(garbage):
+    link = GarbageRTDE(garbage)
+    robot = URRobot("arm", ADDRESS, clock=ManualClock(),
+                    transports={"dashboard": FakeText(IDENT, banner=BANNER), "script": FakeText(),
+                                "rtde": link})
+    robot.connect()
+    link.connected = True
+    for call in (robot.current_pose, robot.fault, robot.is_moving, robot.status):
+        try:
+            call()
+        except BenchError:
+            continue

@@ -319,3 +319,16 @@ def test_dashboard_pyvisa_sim_protective_stop_refusal(sim_rm):
     assert client.safety_status() == "PROTECTIVE_STOP"
     with pytest.raises(InstrumentFault, match="5s after occurrence"):
         client.unlock_protective_stop()
+
+
+def test_emulator_survives_garbage_clients(emu):
+    rng = np.random.default_rng(7)
+    for port in emu.ports.values():
+        for _ in range(5):
+            with socket.create_connection(("127.0.0.1", port), timeout=2) as s:
+                s.sendall(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8)
+                          .tobytes())
+    robot = _robot(emu)  # all three servers still answer a fresh client
+    robot.power_on()
+    assert robot.fault() is None
+    robot.close()
