@@ -372,10 +372,10 @@ class Keithley6485(DriverFactoryMixin, Radiometer):
         return value
 
     def _query_bool(self, command: str) -> bool:
-        reply = self._link.query(command).strip().upper()
-        if reply in ("1", "ON"):
+        reply = self._link.query(command).strip()
+        if reply.upper() in ("1", "ON"):
             return True
-        if reply in ("0", "OFF"):
+        if reply.upper() in ("0", "OFF"):
             return False
         raise ProtocolError(
             f"{command} answered {reply[:40]!r}, expected 0 or 1",
