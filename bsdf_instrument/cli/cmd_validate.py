@@ -1,0 +1,113 @@
+"""``bsdf-bench validate``: the paper's experiments run on the bench twin.
+
+``table2`` — theoretical alignment, tracker measurement of S3, one compensation iteration, the
+orientation error before/after (Table 2) beside the analytic prediction; ``lambertian`` — the
+BSDF relative error of a Lambertian sample at θi = θs = 70° beside the error model (eq. 4/5).
+Without ``--profile`` both shipped configurations (sim/benches/csl-config{1,2}.yaml) run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+NAME = "validate"
+HELP = "reproduce the paper's Table 2 and the Lambertian BSDF error on the bench twin"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="experiment", metavar="EXPERIMENT",
+                                parser_class=type(parser))
+    for name, text in (("table2", "orientation error before/after one compensation (Table 2)"),
+                       ("lambertian", "Lambertian BSDF error at 70°, uncompensated/compensated")):
+        p = sub.add_parser(name, help=text, description=text)
+        p.add_argument("--profile", action="append", metavar="FILE",
+                       help="twin profile (bench file with a twin: section); repeatable; "
+                            "default: both shipped CSL configurations")
+        p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="override a twin parameter by dotted name, e.g. tracker.sigma_m=5e-6,"
+                            " robot.repeat_rot_arcsec, robot.repeat_pos_m, "
+                            "robot.systematic_rot_arcsec, sample.smr_spacing_m (docs/twin.md)")
+        p.add_argument("--fields", type=int, default=200, metavar="N",
+                       help="number of fields (default 200)")
+        p.add_argument("--seed", type=int, default=0, metavar="S",
+                       help="seed of the field draw (the twin's own seed is twin.seed)")
+        p.add_argument("--json", action="store_true", help="print JSON")
+
+
+def _overrides(items: list[str]) -> dict[str, str]:
+    from drivers.errors import ConfigurationError
+
+    out: dict[str, str] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigurationError(f"expected KEY=VALUE, got {item!r}", field="--set", value=item)
+        out[key.strip()] = value.strip()
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    from drivers.errors import ConfigurationError
+    from sim.twin import validate
+    from sim.twin.params import parameter_names
+    from sim.twin.physics import Twin
+    from sim.twin.profile import shipped_profiles
+
+    if args.experiment is None:
+        raise ConfigurationError("choose an experiment", field="validate",
+                                 hint="bsdf-bench validate table2 | lambertian")
+    if args.fields < 10:
+        raise ConfigurationError("need at least 10 fields", field="--fields", value=args.fields)
+    overrides = _overrides(args.set)
+    for key in overrides:
+        if key not in parameter_names():
+            raise ConfigurationError(f"unknown twin parameter {key!r}", field="--set", value=key,
+                                     hint="see docs/twin.md for the parameter names")
+    profiles = args.profile or [str(p) for p in shipped_profiles()]
+    results: list[dict[str, Any]] = []
+    for prof in profiles:
+        twin = Twin.from_profile(prof, overrides)
+        if args.experiment == "table2":
+            results.append(validate.table2(twin, args.fields, args.seed))
+        else:
+            results.append(validate.lambertian(twin, args.fields, args.seed))
+    if args.experiment == "table2":
+        _print_table2(results, args.json)
+    else:
+        _print_lambertian(results, args.json)
+    return 0
+
+
+def _print_table2(results: list[dict[str, Any]], as_json: bool) -> None:
+    keys = ("name", "before_arcsec", "after_arcsec", "ratio", "predicted_after_arcsec")
+    if as_json:
+        extra = ("fields", "predicted_before_arcsec", "before_true_arcsec", "after_true_arcsec",
+                 "predicted_after_true_arcsec", "before_tilt_arcsec", "after_tilt_arcsec",
+                 "terms_arcsec")
+        print(json.dumps({"configs": [{k: r[k] for k in keys + extra} for r in results]},
+                         indent=2))
+        return
+    print("Orientation error of S3 on the S0 axes, RMS over components and fields (measured)")
+    print(f"{'config':<20} {'before':>9} {'after':>8} {'ratio':>6} {'predicted':>10} "
+          f"{'after(true)':>12} {'tilt after X/Y/Z':>20}")
+    for r in results:
+        tilt = "/".join(f"{t:.1f}" for t in r["after_tilt_arcsec"])
+        print(f"{r['name']:<20} {r['before_arcsec']:8.1f}\" {r['after_arcsec']:7.2f}\" "
+              f"{r['ratio']:6.1f} {r['predicted_after_arcsec']:9.2f}\" "
+              f"{r['after_true_arcsec']:11.2f}\" {tilt:>20}")
+    print("paper (Table 2): config 1 383.9\" -> 11.8\" (x32), config 2 393.9\" -> 14.2\" (x27)")
+
+
+def _print_lambertian(results: list[dict[str, Any]], as_json: bool) -> None:
+    cases = [{**c, "name": f"{r['name']}/{c['name']}"} for r in results for c in r["cases"]]
+    if as_json:
+        print(json.dumps({"cases": cases}, indent=2))
+        return
+    print("Lambertian sample, θi = θs = 70°: relative BSDF error (RMS over fields)")
+    print(f"{'case':<32} {'observed':>10} {'predicted':>10} {'dθi':>8} {'eq5 rss':>9}")
+    for c in cases:
+        print(f"{c['name']:<32} {100 * c['observed_rel_error']:9.4f}% "
+              f"{100 * c['predicted_rel_error']:9.4f}% {c['incidence_error_arcsec']:7.1f}\" "
+              f"{100 * c['eq5_rss_rel_error']:8.4f}%")

@@ -1,0 +1,59 @@
+# CSL BSDF bench twin, configuration 1 (Clermont et al. 2019, Table 1/2: sample SMR spacing 0.6 m).
+# A bench file (prompts/app_api.md): every instrument is the in-process twin back end (`sim`),
+# the geometry is NOMINAL (what the control software knows), and `twin:` holds the physics
+# (as-built truth, robot errors, noise). Lengths m, angles deg; twin parameter units are in their
+# names (see bsdf_instrument/docs/twin.md for every name and its meaning).
+name: csl-twin-config1
+instruments:
+  tracker:    {driver: sim, address: "twin://tracker"}
+  robot:      {driver: sim, address: "twin://robot"}
+  stage:      {driver: sim, address: "twin://stage"}
+  radiometer: {driver: sim, address: "twin://radiometer"}
+geometry:
+  s0_in_tracker: {rotvec_deg: [0, 0, 30], translation_m: [3.0, -1.5, 0.2]}   # approximate
+  s1_in_s0:      {rotvec_deg: [0, 0, -90], translation_m: [0.0, 1.0, -0.8]}  # robot base
+  tool:          {rotvec_deg: [0, 0, 0], translation_m: [0.0, 0.0, 0.2]}     # S3 in S2
+  home:          {rotvec_deg: [90, 0, 0], translation_m: [1.0, 0.2, 0.8]}    # S2 in S1
+  smrs:
+    S0: {S0-1: [-0.5, -0.5, -0.3], S0-2: [0.5, -0.5, -0.3], S0-3: [-0.5, 0.5, -0.3]}
+    S1: {S1-1: [0.0, 0.0, 0.0], S1-2: [1.0, 0.0, 0.0], S1-3: [0.0, 1.0, 0.0]}
+    S3: {S3-1: [-0.3, -0.3, 0.0], S3-2: [0.3, -0.3, 0.0], S3-3: [0.3, 0.3, 0.0], S3-4: [-0.3, 0.3, 0.0]}
+  detector:
+    smr: DET
+    radius_m: 0.5
+    centre_s0_m: [0.0, 0.0, 0.0]
+    axis_s0: [0, 0, 1]
+    characterisation_betas_deg: [10, 20, 30, 40, 50, 60, 70, 80, 90, 100, 110, 120, 130, 140,
+                                 150, 160, 170]
+  incident_s0: [-1, 0, 0]
+optics:
+  pinhole_diameter_m: 2.0e-3
+  focal_length_m: 0.5
+  wavelength_m: 633.0e-9
+  bandwidth_m: 1.0e-9
+  spot_diameter_m: 0.05
+twin:
+  seed: 1
+  tracker: {sigma_m: 10.0e-6, tof_sigma_m: 20.0e-6, beam_break_prob: 0.0, measure_time_s: 1.5}
+  robot:
+    systematic_rot_arcsec: 390.0     # Table 2 "theoretical alignment" ~390"
+    systematic_pos_m: 300.0e-6
+    systematic_terms: 8
+    systematic_wavenumber: 1.5
+    systematic_wavenumber_per_m: 2.0
+    repeat_rot_arcsec: 7.7           # from Table 2's config 1 after-value; docs/twin.md
+    repeat_pos_m: 20.0e-6
+    angular_speed_deg_s: 20.0
+    linear_speed_m_s: 0.25
+    settle_s: 1.0
+    park_translation_m: [0.0, 0.0, 0.6]
+  frames: {s0_rot_arcsec: 600.0, s0_pos_m: 5.0e-3, s1_rot_arcsec: 120.0, s1_pos_m: 1.0e-3,
+           tool_rot_arcsec: 60.0, tool_pos_m: 5.0e-4, smr_layout_sigma_m: 0.0}
+  detector: {axis_tilt_arcsec: 30.0, wobble_arcsec: 5.0, wobble_phase_deg: 30.0,
+             centre_offset_m: 1.0e-4, beta_offset_arcsec: 20.0, distance_m: 0.8,
+             acceptance_deg: 0.5, speed_deg_s: 10.0, settle_s: 0.2}
+  theodolite: {sigma_arcsec: 3.0, distance_m: 2.0, mirror_distance_m: 2.0}
+  source: {signal_a: 1.0e-4, noise_rel: 1.0e-5, drift_rel_per_h: 1.0e-4, incident_tilt_arcsec: 20.0}
+  sample: {smr_spacing_m: 0.6, smr_layout: square, model: lambertian, reflectance: 0.98}
+  radiometer: {noise_floor_a: 2.0e-14, noise_of_range_rel: 2.0e-6, dark_a: 5.0e-13,
+               offset_a: 2.0e-12, line_frequency_hz: 50.0}

@@ -1,0 +1,385 @@
+"""In-process simulated back ends of the four roles on a :class:`~sim.twin.physics.Twin`
+(driver short name ``sim``). Time passes on the twin's clock with the time model of
+``sim.twin.timing``.
+
+``from_config(name=, address=, options=, context=)`` takes the twin from ``context.twin``; without
+one it builds a twin from ``options["profile"]`` (default: csl-config1) on ``context.clock`` —
+back ends built that way do not share a bench, so give the twin in the context for a real run.
+
+The robot controller reports the pose it believes (the commanded one, like encoder kinematics):
+the twin's systematic and non-repeatable errors are only visible to the tracker. The robot is
+'parked' (sample out of the beam, for the S_src reference) at the twin's park pose.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from bsdf_instrument.frames import Frame
+from drivers.errors import (
+    BeamBroken,
+    ConfigurationError,
+    LimitViolation,
+    MotionError,
+    ProtectiveStop,
+    RadiometerOverflow,
+)
+from drivers.interfaces import (
+    Identity,
+    InstrumentStatus,
+    LaserTracker,
+    Pose,
+    Radiometer,
+    RadiometerReading,
+    RobotController,
+    RotationStage,
+    TrackerPoint,
+)
+from drivers.registry import DriverContext
+from sim.twin import timing
+from sim.twin.physics import Twin
+from sim.twin.profile import shipped_profiles
+
+IDENTITY_VENDOR = "bsdf-instrument twin"
+
+
+class _SimBase:
+    """Shared construction: a twin and a name/address."""
+
+    twin: Twin
+
+    @classmethod
+    def from_config(cls, *, name: str, address: str, options: dict[str, Any],
+                    context: DriverContext) -> Any:
+        twin = context.twin
+        opts = dict(options)
+        if twin is None:
+            profile = opts.pop("profile", None) or shipped_profiles()[0]
+            twin = Twin.from_profile(profile, clock=context.clock)
+        else:
+            opts.pop("profile", None)
+        if opts:
+            raise ConfigurationError(f"unknown options for the sim {cls.__name__}",
+                                     field="options", value=opts)
+        return cls(name, address, twin=twin)
+
+
+class SimTracker(_SimBase, LaserTracker):
+    """Measures the twin's SMRs with per-axis noise; beams break with the twin's probability or
+    when armed (``inject_beam_break``); ``near`` farther than ``search_radius_m`` finds nothing."""
+
+    search_radius_m = 0.05
+
+    def __init__(self, name: str, address: str = "twin://tracker", *, twin: Twin) -> None:
+        super().__init__(name, address)
+        self.twin = twin
+        self._locked = False
+        self._initialised = False
+
+    def _connect(self) -> None:
+        self._locked = False
+
+    def _close(self) -> None:
+        self._initialised = False
+
+    def identify(self) -> Identity:
+        return Identity(IDENTITY_VENDOR, "SimTracker", self.twin.name, "1")
+
+    def status(self) -> InstrumentStatus:
+        return InstrumentStatus(self._initialised, "ready" if self._initialised else "idle",
+                                {"beam_locked": self._locked})
+
+    def initialise(self) -> None:
+        self._initialised = True
+
+    def inject_beam_break(self, count: int = 1) -> None:
+        with self.twin.lock:
+            self.twin.beam_break_armed += int(count)
+
+    def measure(self, target: str, near: ArrayLike | None = None) -> TrackerPoint:
+        with self.lock:
+            if near is not None:
+                n = np.asarray(near, dtype=float)
+                if n.shape != (3,) or not np.all(np.isfinite(n)):
+                    raise MotionError(f"cannot point at near={np.asarray(near).tolist()}",
+                                      instrument=self.name, address=self.address,
+                                      hint="give 3 finite coordinates in metres")
+            try:
+                truth = self.twin.smr_true_t(target)
+            except KeyError:
+                raise BeamBroken(f"no reflector {target!r} on the bench", instrument=self.name,
+                                 address=self.address) from None
+            self.twin.clock.sleep(timing.tracker_measure_s(self.twin.params.tracker))
+            if near is not None and np.linalg.norm(truth - n) > self.search_radius_m:
+                self._locked = False
+                raise BeamBroken(f"no reflector found within {self.search_radius_m} m of near",
+                                 instrument=self.name, address=self.address,
+                                 hint="check the nominal position of " + target)
+            if self.twin.beam_breaks():
+                self._locked = False
+                raise BeamBroken(f"beam lost while measuring {target}", instrument=self.name,
+                                 address=self.address, hint="clear the line of sight, re-measure")
+            self._locked = True
+            sigma = self.twin.params.tracker.sigma_m
+            xyz = truth + self.twin.tracker_noise((3,))
+            return TrackerPoint(target, xyz, np.full(3, sigma), self.twin.clock.monotonic())
+
+    def beam_locked(self) -> bool:
+        return self._locked
+
+    def stop(self) -> None:
+        """Measurements are atomic on the twin: nothing to stop."""
+
+
+class SimRobot(_SimBase, RobotController):
+    """Moves the twin's flange; the controller reports the commanded pose."""
+
+    def __init__(self, name: str, address: str = "twin://robot", *, twin: Twin) -> None:
+        super().__init__(name, address)
+        self.twin = twin
+        self._powered = False
+        self._fault: str | None = None
+        self._armed: set[str] = set()
+
+    def _connect(self) -> None:
+        pass
+
+    def _close(self) -> None:
+        self._powered = False
+
+    def identify(self) -> Identity:
+        return Identity(IDENTITY_VENDOR, "SimRobot", self.twin.name, "1")
+
+    def status(self) -> InstrumentStatus:
+        ok = self._fault is None
+        return InstrumentStatus(ok, self._fault or ("ready" if self._powered else "powered_off"),
+                                {"parked": self.twin.parked})
+
+    def power_on(self) -> None:
+        self._powered = True
+
+    def inject(self, kind: str) -> None:
+        """Arm ``"protective_stop"`` for the next move."""
+        self._armed.add(kind)
+
+    def _pose(self, f: Frame) -> Pose:
+        return Pose(f.rotation, f.origin)
+
+    def move_to(self, pose: Pose, *, speed: float | None = None,
+                acceleration: float | None = None, timeout: float | None = None) -> Pose:
+        with self.lock:
+            for label, v in (("speed", speed), ("acceleration", acceleration),
+                             ("timeout", timeout)):
+                if v is not None and not (math.isfinite(v) and v > 0):
+                    raise MotionError(f"{label} must be positive and finite, got {v!r}",
+                                      instrument=self.name, address=self.address)
+            if self._fault:
+                raise ProtectiveStop(f"robot in {self._fault}", instrument=self.name,
+                                     address=self.address, hint="reset_fault() first")
+            if not self._powered:
+                raise MotionError("robot is not powered", instrument=self.name,
+                                  address=self.address, hint="power_on() first")
+            start = self.twin.flange_cmd
+            target = Frame(pose.rotation, pose.translation, "S2", "S1")
+            rel = start.rotation.T @ target.rotation
+            angle = float(np.arccos(np.clip((np.trace(rel) - 1) / 2, -1, 1)))
+            dist = float(np.linalg.norm(target.origin - start.origin))
+            rp = self.twin.params.robot
+            if speed is not None:
+                rp = type(rp)(**{**rp.__dict__, "linear_speed_m_s": speed})
+            duration = float(timing.robot_move_s(rp, angle, dist))
+            if "protective_stop" in self._armed:
+                self._armed.discard("protective_stop")
+                part = Frame(start.rotation, start.origin + 0.1 * (target.origin - start.origin),
+                             "S2", "S1")
+                self.twin.clock.sleep(0.1 * duration)
+                self.twin.move_robot(part)
+                self._fault = "PROTECTIVE_STOP"
+                raise ProtectiveStop("PROTECTIVE_STOP during the move", instrument=self.name,
+                                     address=self.address, hint="make the cell safe, reset_fault")
+            if timeout is not None and duration > timeout:
+                self.twin.clock.sleep(timeout)
+                from drivers.errors import MotionTimeout
+
+                raise MotionTimeout(f"move needs {duration:.1f} s > timeout {timeout} s",
+                                    instrument=self.name, address=self.address)
+            self.twin.clock.sleep(duration)
+            self.twin.move_robot(target)
+            return self._pose(target)
+
+    def park(self, speed: float | None = None) -> Pose:
+        """Move to the twin's park pose (sample out of the beam)."""
+        f = self.twin.park_pose
+        return self.move_to(Pose(f.rotation, f.origin), speed=speed)
+
+    def current_pose(self) -> Pose:
+        return self._pose(self.twin.flange_cmd)
+
+    def is_moving(self) -> bool:
+        return False
+
+    def stop(self) -> None:
+        """Moves complete atomically in twin time: nothing is in progress."""
+
+    def fault(self) -> str | None:
+        return self._fault
+
+    def reset_fault(self) -> None:
+        self._fault = None
+
+
+class SimStage(_SimBase, RotationStage):
+    """The detector block's axis on the twin (β in rad, limits ±``limit_rad``)."""
+
+    limit_rad = math.radians(185.0)
+
+    def __init__(self, name: str, address: str = "twin://stage", *, twin: Twin) -> None:
+        super().__init__(name, address)
+        self.twin = twin
+        self._errors: list[str] = []
+        self._armed: set[str] = set()
+        self._target: float | None = None
+        self._t_end = 0.0
+
+    def _connect(self) -> None:
+        pass
+
+    def _close(self) -> None:
+        pass
+
+    def identify(self) -> Identity:
+        return Identity(IDENTITY_VENDOR, "SimStage", self.twin.name, "1")
+
+    def status(self) -> InstrumentStatus:
+        return InstrumentStatus(True, "moving" if self.is_moving() else "idle",
+                                {"beta_rad": self.twin.beta_cmd})
+
+    def inject(self, kind: str) -> None:
+        """Arm ``"following_error"`` or ``"limit"`` for the next move."""
+        self._armed.add(kind)
+
+    def home(self) -> None:
+        self.move_to(0.0)
+
+    def move_to(self, angle: float, *, wait: bool = True, timeout: float | None = None) -> float:
+        with self.lock:
+            a = float(angle)
+            if not math.isfinite(a):
+                raise LimitViolation(f"stage target {angle!r} is not finite",
+                                     instrument=self.name, address=self.address)
+            if abs(a) > self.limit_rad or "limit" in self._armed:
+                self._armed.discard("limit")
+                self._errors.append("limit switch")
+                raise LimitViolation(f"target {math.degrees(a):.4f} deg hits a limit",
+                                     instrument=self.name, address=self.address)
+            if "following_error" in self._armed:
+                self._armed.discard("following_error")
+                self._errors.append("following error")
+                raise MotionError("following error: motion aborted", instrument=self.name,
+                                  address=self.address, hint="check the stage for a jam")
+            dt = float(timing.stage_move_s(self.twin.params.detector, a - self.twin.beta_cmd))
+            self._target = a
+            self._t_end = self.twin.clock.monotonic() + dt
+            if not wait:
+                return a
+            return self.wait(timeout)
+
+    def _finish(self) -> None:
+        if self._target is not None and self.twin.clock.monotonic() >= self._t_end:
+            with self.twin.lock:
+                self.twin.beta_cmd = self._target
+            self._target = None
+
+    def position(self) -> float:
+        self._finish()
+        return float(self.twin.beta_cmd)
+
+    def is_moving(self) -> bool:
+        self._finish()
+        return self._target is not None
+
+    def wait(self, timeout: float | None = None) -> float:
+        remaining = self._t_end - self.twin.clock.monotonic()
+        if self._target is not None and remaining > 0:
+            self.twin.clock.sleep(remaining)
+        self._finish()
+        return float(self.twin.beta_cmd)
+
+    def stop(self) -> None:
+        """Stop now: the twin's stage is left where the move would have been (atomic moves)."""
+        with self.lock:
+            if self._target is not None:
+                self._t_end = self.twin.clock.monotonic()
+                self._finish()
+
+    def errors(self) -> list[str]:
+        out, self._errors = self._errors, []
+        return out
+
+
+class SimRadiometer(_SimBase, Radiometer):
+    """Reads the twin's detector current (A) with ranges, noise, dark current and offset."""
+
+    def __init__(self, name: str, address: str = "twin://radiometer", *, twin: Twin) -> None:
+        super().__init__(name, address)
+        self.twin = twin
+        self.range_a: float | None = None
+        self.nplc = 1.0
+        self.zeroed = False
+        self._armed: set[str] = set()
+
+    def _connect(self) -> None:
+        pass
+
+    def _close(self) -> None:
+        pass
+
+    def identify(self) -> Identity:
+        return Identity(IDENTITY_VENDOR, "SimRadiometer", self.twin.name, "1")
+
+    def status(self) -> InstrumentStatus:
+        return InstrumentStatus(True, "ready", {"range_a": self.range_a, "nplc": self.nplc})
+
+    def inject(self, kind: str) -> None:
+        """Arm ``"overflow"`` for the next reading."""
+        self._armed.add(kind)
+
+    def configure(self, *, range_a: float | None = None, nplc: float | None = None) -> None:
+        ranges = self.twin.params.radiometer.ranges_a
+        if range_a is not None and not any(math.isclose(range_a, r) for r in ranges):
+            raise ConfigurationError(f"range {range_a!r} A is not one of {list(ranges)}",
+                                     field=f"{self.name}.range_a", value=range_a)
+        if nplc is not None and not (math.isfinite(nplc) and 0.01 <= nplc <= 60):
+            raise ConfigurationError("NPLC must be in [0.01, 60]", field=f"{self.name}.nplc",
+                                     value=nplc)
+        self.range_a = range_a
+        if nplc is not None:
+            self.nplc = float(nplc)
+
+    def zero_correct(self) -> None:
+        self.twin.clock.sleep(timing.radiometer_read_s(self.twin.params.radiometer, 10, 1.0))
+        self.zeroed = True
+
+    def read(self, n: int = 1) -> RadiometerReading:
+        if not isinstance(n, int) or n < 1:
+            raise ConfigurationError("the number of readings must be a positive integer",
+                                     field=f"{self.name}.n", value=n)
+        with self.lock:
+            model = self.twin.reading
+            rng_a = self.range_a or model.auto_range(self.twin.detector_current())
+            self.twin.clock.sleep(timing.radiometer_read_s(self.twin.params.radiometer, n,
+                                                           self.nplc))
+            values = self.twin.radiometer_samples(n, rng_a, self.nplc, self.zeroed)
+            over = bool(np.any(model.overflowed(values, rng_a))) or "overflow" in self._armed
+            self._armed.discard("overflow")
+            if over:
+                raise RadiometerOverflow(f"reading above the {rng_a:.0e} A range",
+                                         instrument=self.name, address=self.address,
+                                         hint="use a larger range or auto-range")
+            return RadiometerReading(float(values.mean()), float(values.std(ddof=1)) if n > 1
+                                     else 0.0, n, False, self.twin.clock.monotonic(),
+                                     self.range_a)

@@ -1,0 +1,313 @@
+"""The bench twin: the ground truth of the bench in the tracker frame T, and its state.
+
+Truth = nominal geometry ∘ seeded as-built offsets: S0 in T, S1 in S0, the tool (S3 in S2), the
+SMRs of each frame, the detector block's true axis (tilted), centre (offset), encoder zero and
+wobble, the true beam direction. State: the robot's commanded and actual flange pose, the stage
+angle, the clock. Noise sources (tracker, theodolite, source, radiometer, robot repeatability,
+beam breaks) draw from their own seeded streams.
+
+The twin knows nothing of drivers: the in-process back ends (``sim.twin.backends``) and the
+rehearsal models (``sim.twin.rehearsal``) read and move it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
+
+from bsdf_instrument.alignment import AlphaTable
+from bsdf_instrument.frames import Frame
+from bsdf_instrument.geometry import BenchGeometry, BenchOptics, SmrLayout
+from bsdf_instrument.planning import Characterisation, plan_fields
+from bsdf_instrument.units import ARCSEC
+from drivers.clock import Clock, ManualClock
+from sim.twin.optics import ReadingModel, angles_from_vectors, sample_bsdf, scatter_current
+from sim.twin.params import TwinParams
+from sim.twin.profile import Profile, load_profile
+from sim.twin.robot import RobotErrorModel
+
+Arr = NDArray[np.float64]
+STREAMS = ("frames", "robot_field", "robot_repeat", "tracker", "beam", "theodolite", "source",
+           "radiometer", "fields")
+
+
+def sample_layout(spacing_m: float, kind: str) -> SmrLayout:
+    """S3's SMRs on the sample plane (z = 0), origin at the sample centre."""
+    h = spacing_m / 2
+    if kind == "square":
+        pts = {"S3-1": [-h, -h, 0.0], "S3-2": [h, -h, 0.0], "S3-3": [h, h, 0.0],
+               "S3-4": [-h, h, 0.0]}
+    else:
+        pts = {"S3-1": [-h, -h, 0.0], "S3-2": [h, -h, 0.0], "S3-3": [-h, h, 0.0]}
+    return SmrLayout.from_mapping("S3", pts)
+
+
+def _small_rotation(rng: np.random.Generator, sigma_rad: float) -> Arr:
+    return Rotation.from_rotvec(rng.normal(scale=sigma_rad, size=3)).as_matrix()
+
+
+def _perturb(f: Frame, rng: np.random.Generator, rot_arcsec: float, pos_m: float) -> Frame:
+    return Frame(_small_rotation(rng, rot_arcsec * ARCSEC) @ f.rotation,
+                 f.origin + rng.normal(scale=pos_m, size=3), f.name, f.parent)
+
+
+def random_fields(rng: np.random.Generator, n: int, theta_max_rad: float,
+                  alpha_range: tuple[float, float]) -> Arr:
+    """``n`` fields (θi, φi, θs, φs) rad: θ uniform in [0, θmax], φ uniform, with α (eq. 12)
+    inside the characterised range (others redrawn)."""
+    from bsdf_instrument.alignment import field_alpha
+
+    out = np.empty((0, 4))
+    while len(out) < n:
+        m = 2 * n
+        f = np.column_stack([rng.uniform(0, theta_max_rad, m), rng.uniform(0, 2 * np.pi, m),
+                             rng.uniform(0, theta_max_rad, m), rng.uniform(0, 2 * np.pi, m)])
+        a = field_alpha(f[:, 0], f[:, 1], f[:, 2], f[:, 3])
+        out = np.vstack([out, f[(a > alpha_range[0]) & (a < alpha_range[1])]])
+    return out[:n]
+
+
+def nominal_characterisation(g: BenchGeometry) -> Characterisation:
+    """What a perfect characterisation would return for the nominal bench (α(β) = |β|)."""
+    axis = g.detector_axis_s0
+    u0 = g.incident_s0 - (g.incident_s0 @ axis) * axis
+    u0 = u0 / np.linalg.norm(u0)
+    betas = g.characterisation_betas
+    obs = Rotation.from_rotvec(betas[:, None] * axis).apply(u0)
+    return Characterisation(g.s0_in_tracker, g.s1_in_s0, g.tool, g.detector_centre_s0, axis,
+                            g.incident_s0, AlphaTable.from_vectors(betas, g.incident_s0, obs))
+
+
+class Twin:
+    """Ground truth and state of one simulated bench (thread-safe for the sim back ends)."""
+
+    def __init__(self, geometry: BenchGeometry, optics: BenchOptics,
+                 params: TwinParams | None = None, *, clock: Clock | None = None,
+                 name: str = "twin") -> None:
+        self.params = p = params or TwinParams()
+        self.name = name
+        self.clock: Clock = clock if clock is not None else ManualClock()
+        self.lock = threading.RLock()
+        seeds = np.random.SeedSequence(p.seed).spawn(len(STREAMS))
+        self.rng = {s: np.random.default_rng(q) for s, q in zip(STREAMS, seeds, strict=True)}
+        layouts = dict(geometry.layouts)
+        layouts["S3"] = sample_layout(p.sample.smr_spacing_m, p.sample.smr_layout)
+        self.geometry = dataclasses.replace(geometry, layouts=layouts)
+        self.optics = optics
+        self.bsdf = sample_bsdf(p.sample)
+        self.reading = ReadingModel(p.radiometer)
+        self._build_truth()
+        self._build_robot()
+        self.flange_cmd: Frame = self.geometry.home
+        self.flange_actual: Frame = self._actual(self.geometry.home, repeat=False)
+        self.beta_cmd = 0.0
+        self.beam_break_armed = 0
+        self.t0 = self.clock.monotonic()
+
+    @classmethod
+    def from_profile(cls, path: str | Path | Profile, overrides: dict[str, Any] | None = None,
+                     *, clock: Clock | None = None) -> Twin:
+        prof = path if isinstance(path, Profile) else load_profile(path)
+        params = TwinParams.from_mapping(prof.twin, file=str(prof.path))
+        if overrides:
+            params = params.with_overrides(overrides)
+        return cls(prof.geometry, prof.optics, params, clock=clock, name=prof.name)
+
+    # -- truth ---------------------------------------------------------------------------------
+    def _build_truth(self) -> None:
+        p, g, rng = self.params, self.geometry, self.rng["frames"]
+        f = p.frames
+        self.s0_true = _perturb(g.s0_in_tracker, rng, f.s0_rot_arcsec, f.s0_pos_m)
+        self.s1_true = _perturb(g.s1_in_s0, rng, f.s1_rot_arcsec, f.s1_pos_m)
+        self.tool_true = _perturb(g.tool, rng, f.tool_rot_arcsec, f.tool_pos_m)
+        self.smr_true = {k: lay.coords + rng.normal(scale=f.smr_layout_sigma_m,
+                                                    size=lay.coords.shape)
+                         for k, lay in g.layouts.items()}
+        d = p.detector
+        self.axis_true = _small_rotation(rng, d.axis_tilt_arcsec * ARCSEC / np.sqrt(2)) \
+            @ g.detector_axis_s0
+        self.centre_true = g.detector_centre_s0 + rng.normal(scale=d.centre_offset_m, size=3)
+        inc = _small_rotation(rng, p.source.incident_tilt_arcsec * ARCSEC) @ g.incident_s0
+        self.incident_true = inc / np.linalg.norm(inc)
+        u0 = self.incident_true - (self.incident_true @ self.axis_true) * self.axis_true
+        self.u0_true = u0 / np.linalg.norm(u0)  # true β = 0: looking back along the beam
+        self.beta_offset = d.beta_offset_arcsec * ARCSEC
+
+    def _build_robot(self) -> None:
+        r = self.params.robot
+        g = self.geometry
+        char = nominal_characterisation(g)
+        a = char.alpha_table.alpha
+        ws = random_fields(self.rng["robot_field"], r.workspace_fields,
+                           np.radians(r.workspace_theta_max_deg), (a.min(), a.max()))
+        plan = plan_fields(char, ws)
+        self.robot_model = RobotErrorModel.build(
+            self.rng["robot_field"], terms=r.systematic_terms,
+            wavenumber_rot=r.systematic_wavenumber, wavenumber_pos=r.systematic_wavenumber_per_m,
+            t_home=g.home.origin, workspace_R=plan.flange_rotation_s1,
+            workspace_t=plan.flange_translation_s1,
+            systematic_rot_arcsec=r.systematic_rot_arcsec, systematic_pos_m=r.systematic_pos_m,
+            repeat_rot_arcsec=r.repeat_rot_arcsec, repeat_pos_m=r.repeat_pos_m)
+        self.park_pose = Frame(g.home.rotation, g.home.origin + np.asarray(r.park_translation_m),
+                               "S2", "S1")
+
+    # -- robot ---------------------------------------------------------------------------------
+    def _actual(self, cmd: Frame, repeat: bool = True) -> Frame:
+        R, t = self.robot_model.actual(cmd.rotation[None], cmd.origin[None],
+                                       self.rng["robot_repeat"] if repeat else None)
+        return Frame(R[0], t[0], "S2", "S1")
+
+    def move_robot(self, cmd: Frame) -> Frame:
+        """Command the flange (S2 in S1); the actual pose gets the systematic error of this
+        command and a fresh non-repeatable draw. Returns the actual pose (time not advanced)."""
+        with self.lock:
+            self.flange_cmd = cmd
+            self.flange_actual = self._actual(cmd)
+            return self.flange_actual
+
+    @property
+    def parked(self) -> bool:
+        """True when the flange is at the park pose: the sample is out of the beam."""
+        d = np.linalg.norm(self.flange_actual.origin - self.park_pose.origin)
+        return bool(d < self.params.robot.park_tolerance_m)
+
+    def s3_in_s0(self, flange: Frame | None = None) -> Frame:
+        """True S3 in S0 for an actual flange pose (the current one by default)."""
+        fl = self.flange_actual if flange is None else flange
+        return self.s1_true.compose(fl).compose(self.tool_true)
+
+    def s3_batch_s0(self, R_fl: Arr, t_fl: Arr) -> tuple[Arr, Arr]:
+        """True S3 rotation and origin in S0 for actual flange poses (N,3,3), (N,3)."""
+        R1, t1 = self.s1_true.rotation, self.s1_true.origin
+        Rt, tt = self.tool_true.rotation, self.tool_true.origin
+        R2 = R1 @ R_fl
+        return R2 @ Rt, t1 + t_fl @ R1.T + R2 @ tt
+
+    # -- detector block ------------------------------------------------------------------------
+    def block_rotation(self, beta_cmd: ArrayLike) -> Arr:
+        """True block rotation (S0) at commanded β: about the true axis by the true β, then the
+        wobble tilt out of the rotation plane."""
+        d = self.params.detector
+        b = np.asarray(beta_cmd, float) + self.beta_offset
+        w = d.wobble_arcsec * ARCSEC * np.sin(b + np.radians(d.wobble_phase_deg))
+        tilt_axis = np.cross(self.u0_true, self.axis_true)
+        W = Rotation.from_rotvec(w[..., None] * tilt_axis).as_matrix()
+        B = Rotation.from_rotvec(b[..., None] * self.axis_true).as_matrix()
+        return B @ W
+
+    def observation_true(self, beta_cmd: ArrayLike) -> Arr:
+        """True direction (S0) from the centre towards the detector at commanded β."""
+        return self.block_rotation(beta_cmd) @ self.u0_true
+
+    def detector_smr_s0(self, beta_cmd: ArrayLike) -> Arr:
+        r = self.geometry.detector_smr_radius_m
+        return self.centre_true + r * self.observation_true(beta_cmd)
+
+    # -- tracker -------------------------------------------------------------------------------
+    def smr_true_t(self, name: str) -> Arr:
+        """True position in T of a named SMR in the current state."""
+        with self.lock:
+            if name == self.geometry.detector_smr:
+                return self.s0_true.to_parent(self.detector_smr_s0(self.beta_cmd))
+            for frame, lay in self.geometry.layouts.items():
+                if name in lay.names:
+                    local = self.smr_true[frame][lay.names.index(name)]
+                    return self._frame_in_t(frame).to_parent(local)
+        raise KeyError(name)
+
+    def _frame_in_t(self, frame: str) -> Frame:
+        if frame == "S0":
+            return self.s0_true
+        if frame == "S1":
+            return self.s0_true.compose(self.s1_true)
+        if frame == "S2":
+            return self.s0_true.compose(self.s1_true).compose(self.flange_actual)
+        if frame == "S3":
+            return self.s0_true.compose(self.s3_in_s0())
+        raise KeyError(frame)
+
+    def smr_names(self) -> list[str]:
+        names = [n for lay in self.geometry.layouts.values() for n in lay.names]
+        return [*names, self.geometry.detector_smr]
+
+    def tracker_noise(self, shape: tuple[int, ...], tof: bool = False) -> Arr:
+        t = self.params.tracker
+        return self.rng["tracker"].normal(scale=t.tof_sigma_m if tof else t.sigma_m, size=shape)
+
+    def beam_breaks(self) -> bool:
+        """Draw whether this measurement loses the beam (probability or an armed fault)."""
+        with self.lock:
+            if self.beam_break_armed > 0:
+                self.beam_break_armed -= 1
+                return True
+        return bool(self.rng["beam"].random() < self.params.tracker.beam_break_prob)
+
+    # -- characterisation by theodolite ---------------------------------------------------------
+    def theodolite_vectors(self, betas: ArrayLike) -> tuple[Arr, Arr]:
+        """V_incident and V_observation(β) in S0 as the theodolite chain gives them (sec. 4.2):
+        each vector with ε_theo (the observation also with atan(A/l) from the centre SMR), then
+        one basis-change rotation with RSS(ε_theo, atan(A*/L)) per component."""
+        p, rng = self.params, self.rng["theodolite"]
+        th = p.theodolite
+        eps = th.sigma_arcsec * ARCSEC
+        psi = np.arctan(p.tracker.sigma_m / th.distance_m)
+        basis = np.hypot(eps, np.arctan(p.tracker.tof_sigma_m / th.mirror_distance_m))
+        B = _small_rotation(rng, basis)
+        b = np.atleast_1d(np.asarray(betas, float))
+
+        def tilt(v: Arr, sigma: float) -> Arr:
+            e = rng.normal(scale=sigma, size=v.shape)
+            e -= np.sum(e * v, -1, keepdims=True) * v  # perpendicular: two angles of σ each
+            return Rotation.from_rotvec(e).apply(v)
+
+        inc = B @ tilt(self.incident_true[None], eps)[0]
+        obs = tilt(self.observation_true(b), float(np.hypot(eps, psi))) @ B.T
+        return inc, obs
+
+    # -- optics --------------------------------------------------------------------------------
+    def source_signal(self, t: float | None = None) -> float:
+        """S_src (A) at the twin time ``t``: nominal current with its linear drift."""
+        s = self.params.source
+        now = self.clock.monotonic() if t is None else t
+        return s.signal_a * (1.0 + s.drift_rel_per_h * (now - self.t0) / 3600.0)
+
+    def true_angles(self, s3: Frame | None = None, beta_cmd: float | None = None) -> Arr:
+        """True (θi, φi, θs, φs) rad of the actual sample and detector."""
+        f = self.s3_in_s0() if s3 is None else s3
+        b = self.beta_cmd if beta_cmd is None else beta_cmd
+        return angles_from_vectors(f.rotation.T @ self.incident_true,
+                                   f.rotation.T @ self.observation_true(b))
+
+    def true_bsdf(self) -> float:
+        return float(self.bsdf(*self.true_angles()))
+
+    def detector_current(self) -> float:
+        """Noise-free photocurrent (A) now: the direct beam when the sample is parked and the
+        detector looks into the beam, else the scattered signal (eq. 1, overfilled)."""
+        with self.lock:
+            obs = self.observation_true(self.beta_cmd)
+            src = self.source_signal()
+            if self.parked:
+                ang = np.arccos(np.clip(obs @ self.incident_true, -1, 1))
+                return src if ang < np.radians(self.params.detector.acceptance_deg) else 0.0
+            return float(scatter_current(src, self.optics.omega_det_sr, self.true_angles(),
+                                         self.bsdf))
+
+    def radiometer_samples(self, n: int, range_a: float, nplc: float,
+                           zero_corrected: bool) -> Arr:
+        """``n`` readings (A): current·(1 + source noise) + dark (+ offset if not zeroed)
+        + reading noise."""
+        p = self.params
+        rng = self.rng["radiometer"]
+        i0 = self.detector_current()
+        src_noise = self.rng["source"].normal(scale=p.source.noise_rel, size=n)
+        value = i0 * (1 + src_noise) + p.radiometer.dark_a
+        if not zero_corrected:
+            value = value + p.radiometer.offset_a
+        return value + rng.normal(scale=self.reading.sigma(range_a, nplc), size=n)
