@@ -98,13 +98,38 @@ def uses_twin(bench: Any) -> bool:
 
 
 def build_twin(bench: Any, seed: int, clock: Clock | None) -> Any:
-    """The bench twin for ``sim`` drivers, built from the bench's ``twin:`` section and ``seed``."""
-    from sim.twin import build_twin as twin_factory
+    """The bench twin for ``sim`` drivers, from the bench's ``twin:`` section with ``seed``.
 
-    kwargs: dict[str, Any] = {"seed": seed}
-    if clock is not None and "clock" in inspect.signature(twin_factory).parameters:
-        kwargs["clock"] = clock
-    return twin_factory(bench, **kwargs)
+    Uses ``sim.twin.build_twin`` when the twin package provides it, else builds
+    :class:`sim.twin.physics.Twin` from the bench geometry, optics and twin parameters.
+    """
+    try:
+        from sim.twin import build_twin as twin_factory  # type: ignore[attr-defined]
+    except ImportError:
+        twin_factory = None
+    if twin_factory is not None:
+        kwargs: dict[str, Any] = {"seed": seed}
+        if clock is not None and "clock" in inspect.signature(twin_factory).parameters:
+            kwargs["clock"] = clock
+        return twin_factory(bench, **kwargs)
+    from drivers.clock import ManualClock
+    from sim.twin.params import TwinParams
+    from sim.twin.physics import Twin
+
+    bench.require("geometry", "optics")
+    params = TwinParams.from_mapping(bench.twin, file=str(bench.path)).with_overrides(
+        {"seed": seed}, file=str(bench.path))
+    return Twin(bench.geometry, bench.optics, params, clock=clock or ManualClock(),
+                name=bench.name)
+
+
+def default_seed(bench: Any) -> int:
+    """The bench file's ``twin.seed`` (a shipped profile runs the same on every machine), else
+    a random one; either way it is stored in the run's metadata."""
+    twin = bench.twin or {}
+    if "seed" in twin:
+        return int(twin["seed"])
+    return secrets.randbelow(2**31)
 
 
 def build_instruments(bench: Any, *, twin: Any, clock: Clock) -> dict[str, Instrument]:
@@ -161,28 +186,11 @@ class RunOutcome:
     error: str | None = None
 
 
-def _metadata(bench: Any, sequence: Any, seed: int, time_scale: float | None) -> dict[str, Any]:
-    from bsdf_instrument import __version__
-
-    optics = bench.optics
-    sample = dict(sequence.sample)
+def _metadata(bench: Any, sequence: Any, seed: int, time_scale: float | None,
+              run_dir: Path) -> dict[str, Any]:
+    """What the store's ASTM metadata lacks: a unique run id and how to rebuild the twin."""
     return {
-        "sample_id": sample.get("id"),
-        "sample_orientation_mark": sample.get("orientation_mark", ""),
-        "sample_description": sample.get("description", ""),
-        "operator": sequence.operator,
-        "wavelength_m": None if optics is None else optics.wavelength_m,
-        "bandwidth_m": None if optics is None else optics.bandwidth_m,
-        "incident_polarisation": None if optics is None else optics.incident_polarisation,
-        "detected_polarisation": None if optics is None else optics.detected_polarisation,
-        "omega_det_sr": None if optics is None else optics.omega_det_sr,
-        "spot_diameter_m": None if optics is None else optics.spot_diameter_m,
-        "bench_name": bench.name,
-        "bench_config_hash": bench.config_hash,
-        "sequence_name": sequence.name,
-        "sequence_config_hash": getattr(sequence, "config_hash", None),
-        "software_version": __version__,
-        "start_time": _dt.datetime.now(_dt.UTC).isoformat(),
+        "run_id": f"{run_dir.name}-{secrets.token_hex(3)}",
         "twin": uses_twin(bench),
         "seed": seed,
         "time_scale": time_scale,
@@ -204,9 +212,8 @@ def prepare_new(
     progress_stream: IO[str] | None = None,
 ) -> PreparedRun:
     """Load and validate both files, create the run folder and build the sequencer."""
-    from bsdf_instrument.store import RunStore
-
     from bsdf_instrument.config import load_bench, load_sequence
+    from bsdf_instrument.store import RunStore
 
     sequence = load_sequence(sequence_file(sequence_path))
     bench = load_bench(bench_file(bench_path))
@@ -217,11 +224,10 @@ def prepare_new(
                                  hint=f"continue it with `bsdf-bench resume {run_dir}` or "
                                       "choose another --out")
     if seed is None:
-        seed = secrets.randbelow(2**31)
+        seed = default_seed(bench)
     clock, twin = _clock_and_twin(bench, seed, time_scale)
     instruments = build_instruments(bench, twin=twin, clock=clock)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    metadata = _metadata(bench, sequence, seed, time_scale)
+    metadata = _metadata(bench, sequence, seed, time_scale, run_dir)
     store = RunStore.create(run_dir, bench, sequence, metadata)
     seq = Sequencer(bench, sequence, store, instruments, clock, twin,
                     progress_stream=progress_stream)
@@ -246,9 +252,8 @@ def prepare_resume(
     progress_stream: IO[str] | None = None,
 ) -> PreparedRun:
     """Reopen a run folder; the sequencer will skip what the store says is done."""
-    from bsdf_instrument.store import RunStore
-
     from bsdf_instrument.config import load_bench, load_sequence
+    from bsdf_instrument.store import RunStore
 
     run_dir = Path(run_dir)
     if not (run_dir / "run.sqlite").exists():
@@ -256,13 +261,12 @@ def prepare_resume(
                                  hint="give the folder `bsdf-bench run` printed")
     metadata = read_metadata(run_dir)
     store = RunStore.open(run_dir)
-    status = _status_of(store)
-    if status == "finished":
+    if store.status == "finished":
         raise ConfigurationError("this run is already finished", file=str(run_dir),
                                  hint="start a new run with `bsdf-bench run`")
     bench = load_bench(run_dir / "bench.yaml")
     sequence = load_sequence(run_dir / "sequence.yaml")
-    if bench.config_hash != metadata.get("bench_config_hash"):
+    if bench.config_hash != metadata.get("bench", {}).get("config_hash"):
         raise ConfigurationError(
             "bench.yaml in the run folder no longer matches the run's bench config hash",
             file=str(run_dir / "bench.yaml"), field="bench_config_hash",
@@ -283,16 +287,6 @@ def prepare_resume(
                        done_before=done)
 
 
-def _status_of(store: Any) -> str | None:
-    for name in ("status", "get_status"):
-        attr = getattr(store, name, None)
-        if attr is None:
-            continue
-        value = attr() if callable(attr) else attr
-        return None if value is None else str(value)
-    return None
-
-
 def execute(prepared: PreparedRun, *, console: IO[str] | None = sys.stderr) -> RunOutcome:
     """Run the sequencer inside the run's logging; return the outcome and the summary."""
     store = prepared.store
@@ -311,8 +305,7 @@ def execute(prepared: PreparedRun, *, console: IO[str] | None = sys.stderr) -> R
         if seq.error is not None:
             summary["error"] = str(seq.error)
         log.info("summary", **_json_safe(summary))
-        with contextlib.suppress(AttributeError):
-            store.close()
+        store.close()
     return RunOutcome(prepared.run_dir, store.run_id, state, summary,
                       None if seq.error is None else str(seq.error))
 

@@ -1,0 +1,191 @@
+"""Phase ``acquire``: reference, dark, then per field move → rotate → read → BSDF (eq. 1) → store.
+
+1. the compensation table (:mod:`sequences.phases.calibration_source`) and the plan of every
+   field at once (β, flange command with the correction of the nearest calibrated field);
+2. radiometer configured (range, NPLC), sample parked out of the beam: the dark reading with the
+   detector turned away from the beam (β = :data:`DARK_BETA_DEG`), then S_src looking into the
+   beam (β = 0);
+3. for each field not yet stored: robot move, stage to β, ``samples`` readings, S_scat = mean −
+   dark, BSDF = S_scat / (S_src·Ω_det·cos θi) with its 1σ: signal noise (standard errors of the
+   means) and the angle error of the error model (eq. 19: RSS of the calibrated control error
+   and the characterisation error, through eq. 5 — the Lambertian profile is the model's
+   assumption when the sample's own profile is unknown), stored in one transaction per point.
+
+A resumed run skips the indices already stored (``store.done_indices``) and measures a fresh
+reference and dark first: after an interruption the source may have drifted.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from bsdf_instrument.bsdf import bsdf_uncertainty
+from bsdf_instrument.error_model import (
+    angle_error,
+    characterisation_error,
+    lambertian_relative_error,
+)
+from bsdf_instrument.planning import plan_fields
+from bsdf_instrument.units import ARCSEC
+from drivers.errors import CalibrationError, ConfigurationError
+from sequences import logs
+from sequences.phases import calibration_source
+from sequences.phases.common import move_robot, move_stage, park_pose
+from sequences.phases.context import PhaseRef, RunContext
+
+DARK_BETA_DEG = 90.0
+#: sec. 4.2 inputs when the bench does not state its own: ε_theo 3", l = 2 m, A* = 20 µm, L = 2 m
+THEODOLITE_ARCSEC = 3.0
+THEODOLITE_DISTANCE_M = 2.0
+TOF_SIGMA_M = 20e-6
+MIRROR_DISTANCE_M = 2.0
+DEFAULT_TRACKER_SIGMA_M = 10e-6
+#: control error when acquiring without compensation: the paper's theoretical alignment
+UNCOMPENSATED_CONTROL_ARCSEC = 390.0
+
+
+def _read(ctx: RunContext, samples: int) -> tuple[float, float, int, float]:
+    """(mean, standard error of the mean, n, time) of ``samples`` radiometer readings."""
+    radiometer = ctx.instrument("radiometer")
+    ctx.checkpoint()
+    with logs.bound(instrument="radiometer"):
+        r = radiometer.read(int(samples))
+    n = max(int(r.n), 1)
+    return float(r.mean), float(r.std) / math.sqrt(n), n, float(r.time)
+
+
+def reference_and_dark(ctx: RunContext, phase: PhaseRef) -> dict[str, float]:
+    """Park the sample; dark with the detector away from the beam, S_src looking into it."""
+    park = park_pose(ctx)
+    move_robot(ctx, park.rotation, park.origin)
+    move_stage(ctx, math.radians(DARK_BETA_DEG))
+    dark, dark_std, _, _ = _read(ctx, int(phase.params.get("dark", {}).get("samples", 10)))
+    move_stage(ctx, 0.0)
+    src, src_std, _, t = _read(ctx, int(phase.params.get("reference", {}).get("samples", 10)))
+    s_src = src - dark
+    if not s_src > 0:
+        raise CalibrationError(
+            f"the source reference is not positive (S_src − dark = {s_src:.4g} A)",
+            hint="check the source, the shutter and that the detector looks into the beam")
+    ref = {"s_src": s_src, "s_src_std": math.hypot(src_std, dark_std), "s_dark": dark,
+           "s_dark_std": dark_std, "time": t}
+    ctx.log.info("reference", s_src_a=s_src, s_src_std_a=ref["s_src_std"], s_dark_a=dark)
+    ctx.store.record_event("reference", phase=phase.key, **ref)
+    return ref
+
+
+def angle_error_rad(ctx: RunContext, table: Any) -> tuple[float, float, float]:
+    """(control, charac, eq. 19 total) in rad for the field angles of this acquisition.
+
+    control: the RMS orientation error after compensation measured by the calibration (this
+    run's, or the one recorded in an earlier run's table); charac: sec. 4.2 with its typical
+    inputs (the bench file does not state the theodolite's yet).
+    """
+    rms = ctx.summary.get("orientation_after_arcsec")
+    if table is None:
+        control = UNCOMPENSATED_CONTROL_ARCSEC * ARCSEC
+    elif rms is not None and math.isfinite(rms):
+        control = float(rms) * ARCSEC
+    else:
+        control = float(table.metadata.get("after_arcsec", 20.0)) * ARCSEC
+    charac = characterisation_error(THEODOLITE_ARCSEC * ARCSEC, DEFAULT_TRACKER_SIGMA_M,
+                                    THEODOLITE_DISTANCE_M, TOF_SIGMA_M, MIRROR_DISTANCE_M).total
+    return control, charac, float(angle_error(control, charac))
+
+
+def _range(params: dict[str, Any]) -> float | None:
+    r = params.get("range_a", "auto")
+    return None if r in (None, "auto") else float(r)
+
+
+def run(ctx: RunContext, phase: PhaseRef) -> None:
+    from bsdf_instrument.store import PointRecord
+
+    if phase.fields is None:
+        raise ConfigurationError("acquire needs fields or a grid", field=f"phases.{phase.key}")
+    fields = np.asarray(phase.fields, float)
+    params = dict(phase.params)
+    table, source = calibration_source.resolve(ctx, str(params.get("calibration", "this")))
+    ctx.summary["calibration_from"] = source
+    char = ctx.characterisation
+    if char is None:
+        raise CalibrationError("acquire needs a characterisation",
+                               hint="put a characterise phase first, or name an earlier run's "
+                                    "calibration (it carries its characterisation)")
+    try:
+        plan = plan_fields(char, fields, table, method=str(params.get("compensation",
+                                                                        "nearest")))
+    except ValueError as exc:
+        raise ConfigurationError(f"a field cannot be reached: {exc}",
+                                 field=f"phases.{phase.key}.grid") from exc
+    optics = ctx.bench.optics
+    if optics is None:
+        raise ConfigurationError("acquire needs the bench optics (Ω_det)", field="optics",
+                                 file=str(ctx.bench.path))
+    omega = float(optics.omega_det_sr)
+    control, charac, d_angle = angle_error_rad(ctx, table)
+    rel_angle = np.asarray(lambertian_relative_error(fields[:, 0], fields[:, 2], d_angle,
+                                                     d_angle), float) * np.ones(len(fields))
+    done = set(ctx.store.done_indices(phase.key))
+    todo = [i for i in range(len(fields)) if i not in done]
+    ctx.summary.setdefault("points_planned", {})[phase.key] = len(fields)
+    ctx.summary.setdefault("points", {})[phase.key] = len(done)
+    ctx.log.info("acquisition_plan", fields=len(fields), done=len(done), todo=len(todo),
+                 calibration=source, control_arcsec=control / ARCSEC,
+                 charac_arcsec=charac / ARCSEC, angle_error_arcsec=d_angle / ARCSEC)
+    radiometer = ctx.instrument("radiometer")
+    radiometer.configure(range_a=_range(params), nplc=float(params.get("nplc", 1.0)))
+    radiometer.zero_correct()
+    ref = reference_and_dark(ctx, phase) if todo else {}
+    samples = int(params.get("samples", 5))
+    twin = ctx.twin
+    bar = ctx.progress(phase.key, len(fields), len(done))
+    for i in todo:
+        with logs.bound(field=i):
+            move_robot(ctx, *plan.pose(i))
+            beta = move_stage(ctx, float(plan.beta[i]))
+            mean, sem, n, t = _read(ctx, samples)
+            s_scat = mean - ref["s_dark"]
+            s_scat_std = math.hypot(sem, ref["s_dark_std"])
+            value, std = bsdf_uncertainty(s_scat, s_scat_std, ref["s_src"], ref["s_src_std"],
+                                          omega, fields[i, 0], rel_angle[i])
+            true = float(twin.true_bsdf()) if twin is not None and hasattr(
+                twin, "true_bsdf") else None
+            rec = PointRecord(
+                phase=phase.key, field_index=i, theta_i=float(fields[i, 0]),
+                phi_i=float(fields[i, 1]), theta_s=float(fields[i, 2]),
+                phi_s=float(fields[i, 3]), beta=float(beta), s_scat=float(s_scat),
+                s_scat_std=float(s_scat_std), s_src=float(ref["s_src"]),
+                s_dark=float(ref["s_dark"]), bsdf=float(value), bsdf_std=float(std),
+                orientation_error=float(control), true_bsdf=true, time=float(t),
+            )
+            ctx.store.add_point(rec)
+            ctx.log.debug("point_stored", bsdf=float(value), bsdf_std=float(std),
+                          true_bsdf=true, beta_deg=math.degrees(beta), readings=n)
+        ctx.summary["points"][phase.key] += 1
+        bar.advance()
+    bar.close()
+    ctx.summary["bsdf_vs_true"] = compare_with_truth(ctx.store.points(phase=phase.key))
+    ctx.log.info("acquired", points=ctx.summary["points"][phase.key], planned=len(fields))
+
+
+def compare_with_truth(points: list[Any]) -> dict[str, Any] | None:
+    """Measured against true BSDF (twin only): median and worst relative deviation, and the
+    share of points within 2σ of their own stated uncertainty."""
+    pts = [p for p in points if p.true_bsdf is not None and p.true_bsdf > 0]
+    if not pts:
+        return None
+    rel = np.array([p.bsdf / p.true_bsdf - 1 for p in pts])
+    z = np.array([abs(p.bsdf - p.true_bsdf) / p.bsdf_std if p.bsdf_std > 0 else np.inf
+                  for p in pts])
+    le45 = np.array([max(p.theta_i, p.theta_s) <= math.radians(45) + 1e-9 for p in pts])
+    return {
+        "n": len(pts),
+        "median_rel": float(np.median(rel)),
+        "max_abs_rel": float(np.max(np.abs(rel))),
+        "max_abs_rel_le45": float(np.max(np.abs(rel[le45]))) if le45.any() else None,
+        "within_2sigma": float(np.mean(z <= 2)),
+    }

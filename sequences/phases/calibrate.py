@@ -1,0 +1,145 @@
+"""Phase ``calibrate`` (paper §5.2): fine control on a limited set of fields → compensation table.
+
+For each calibration field: theoretical alignment (the plan without correction) → move → tracker
+measurement of S3 → orientation error on the S0 axes → correction (R_corr, T_corr) → move again,
+until the error is below ``tolerance_arcsec`` or ``max_iterations`` corrections were applied. The
+table keeps, per field, the correction whose *measured* result was best (never an unverified
+one). It is stored in the run with every iteration and carries what it was made for (bench
+config hash, the characterisation), so a later run can reuse it and refuse a stale one
+(:mod:`sequences.phases.calibration_source`).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+from typing import Any
+
+import numpy as np
+
+from bsdf_instrument.compensation import CompensationTable
+from bsdf_instrument.planning import (
+    correction_for,
+    orientation_error_s0,
+    plan_fields,
+    s3_from_points,
+)
+from bsdf_instrument.units import ARCSEC
+from drivers.errors import CalibrationError
+from sequences import logs
+from sequences.phases.calibration_source import table_metadata, unpack_calibration
+from sequences.phases.common import measure_smrs, move_robot, require_geometry
+from sequences.phases.context import PhaseRef, RunContext
+
+
+def rms_arcsec(errors: np.ndarray) -> float:
+    """RMS over components and fields (the paper's Table 2 statistic), arcsec."""
+    e = np.asarray(errors, float)
+    return float(np.sqrt(np.mean(np.square(e))) / ARCSEC) if e.size else float("nan")
+
+
+def summarise(ctx: RunContext, iterations: list[dict[str, Any]], table: CompensationTable
+              ) -> None:
+    """Before (theoretical alignment) and after (kept corrections) RMS errors into the summary."""
+    before = iterations[0]["orientation_error"] if iterations else np.empty((0, 3))
+    after = table.metadata.get("kept_errors_s0_rad", before)
+    ctx.summary["orientation_before_arcsec"] = rms_arcsec(np.asarray(before))
+    ctx.summary["orientation_after_arcsec"] = rms_arcsec(np.asarray(after))
+    ctx.summary["calibration_fields"] = len(table)
+    ctx.summary["calibration_iterations"] = max(
+        (int(it["iteration"]) for it in iterations), default=0)
+
+
+def iteration_history(rows: list[list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """Per-field rows → the store's per-iteration records: ``orientation_error`` (K, 3) rad on
+    the S0 axes at iteration k (a field that stopped earlier keeps its kept error), the fields
+    measured at k and their details."""
+    depth = max(len(r) for r in rows)
+    kept = [next(x for x in r if x["kept"]) for r in rows]
+    history = []
+    for k in range(depth):
+        errs = [r[k]["error_s0_rad"] if k < len(r) else kept[i]["error_s0_rad"]
+                for i, r in enumerate(rows)]
+        history.append({"iteration": k, "orientation_error": np.asarray(errs),
+                        "measured_fields": [i for i, r in enumerate(rows) if k < len(r)],
+                        "details": [r[k] for r in rows if k < len(r)]})
+    return history
+
+
+def _one_entry(fields: np.ndarray, r: np.ndarray, t: np.ndarray) -> CompensationTable:
+    return CompensationTable(fields[None], r[None], t[None], {})
+
+
+def run(ctx: RunContext, phase: PhaseRef) -> None:
+    stored = ctx.store.load_calibration()
+    if stored:
+        table, iterations = unpack_calibration(stored)
+        ctx.calibration = table
+        summarise(ctx, iterations, table)
+        ctx.log.info("calibration_reused", reason="already in this run", fields=len(table))
+        return
+    char = ctx.characterisation
+    if char is None:
+        raise CalibrationError("calibrate needs a characterisation",
+                               hint="put a `characterise` phase before `calibrate`")
+    geometry = require_geometry(ctx)
+    fields = np.asarray(phase.fields, float)
+    tol = float(phase.params.get("tolerance_arcsec", 20.0)) * ARCSEC
+    max_it = int(phase.params.get("max_iterations", 3))
+    samples = int(phase.params.get("smr_samples", 1))
+    s3_names = geometry.layouts["S3"].names
+    s3_coords = geometry.layouts["S3"].coords
+
+    per_field: list[list[dict[str, Any]]] = []
+    r_best = np.empty((len(fields), 3, 3))
+    t_best = np.empty((len(fields), 3))
+    bar = ctx.progress(f"{phase.key}", len(fields), 0)
+    for i, f in enumerate(fields):
+        with logs.bound(field=i):
+            r_corr, t_corr = np.eye(3), np.zeros(3)
+            best_err = np.inf
+            rows: list[dict[str, Any]] = []
+            for k in range(max_it + 1):
+                plan = plan_fields(char, f[None], None if k == 0 else
+                                   _one_entry(f, r_corr, t_corr))
+                move_robot(ctx, *plan.pose(0))
+                near = char.s0_in_tracker.compose(plan.commanded_s3(0)).to_parent(s3_coords)
+                m = measure_smrs(ctx, s3_names, near, samples)
+                fit = s3_from_points(char, geometry, m.points, m.sigma_m)
+                err = orientation_error_s0(plan, 0, fit.frame)
+                pos_err = fit.frame.origin - plan.s3_origin_s0[0]
+                norm = float(np.linalg.norm(err))
+                row = {"field_index": i, "iteration": k, "field_rad": f.tolist(),
+                       "error_s0_rad": err.tolist(), "error_arcsec": norm / ARCSEC,
+                       "position_error_m": pos_err.tolist(), "s3_fit_rms_m": fit.rms_m,
+                       "r_corr": r_corr.tolist(), "t_corr": t_corr.tolist(), "kept": False}
+                rows.append(row)
+                ctx.log.debug("calibration_iteration", iteration=k, error_arcsec=norm / ARCSEC,
+                             error_s0_arcsec=(err / ARCSEC).tolist(),
+                             position_error_um=1e6 * float(np.linalg.norm(pos_err)))
+                if norm < best_err:
+                    best_err = norm
+                    r_best[i], t_best[i] = r_corr, t_corr
+                    best_row = row
+                if norm <= tol or k == max_it:
+                    break
+                r_corr, t_corr = correction_for(plan, 0, fit.frame)
+            best_row["kept"] = True
+            per_field.append(rows)
+            if best_err > tol:
+                ctx.log.warning("calibration_tolerance_not_reached",
+                                error_arcsec=best_err / ARCSEC, tolerance_arcsec=tol / ARCSEC,
+                                iterations=max_it)
+            bar.advance()
+    bar.close()
+    iterations = iteration_history(per_field)
+    kept = np.array([next(x for x in r if x["kept"])["error_s0_rad"] for r in per_field])
+    meta = table_metadata(ctx, tolerance_arcsec=tol / ARCSEC, max_iterations=max_it,
+                          after_arcsec=rms_arcsec(kept), kept_errors_s0_rad=kept.tolist(),
+                          created=_dt.datetime.now(_dt.UTC).isoformat())
+    table = CompensationTable(fields, r_best, t_best, meta)
+    ctx.store.save_calibration(table.to_dict(), iterations)
+    ctx.calibration = table
+    summarise(ctx, iterations, table)
+    ctx.log.info("calibrated", fields=len(table),
+                 before_arcsec=ctx.summary["orientation_before_arcsec"],
+                 after_arcsec=ctx.summary["orientation_after_arcsec"])

@@ -1,0 +1,144 @@
+"""Where ``acquire`` gets its compensation table, and when an earlier one is refused.
+
+``calibration: this`` uses this run's ``calibrate`` phase; ``none`` acquires with the theoretical
+alignment only; a run folder reuses that run's table. A table records what it was made for: the
+bench config hash and the characterisation. It is refused (CalibrationError) when
+
+* the bench config hash differs (another bench file: other geometry, instruments or twin), or
+* this run's characterisation disagrees with the table's beyond what measurement noise explains
+  (:data:`FRAME_TOLERANCE_ARCSEC`, :data:`FRAME_TOLERANCE_M`): the robot base, the tool, the
+  detector or the beam moved, so the corrections no longer describe this bench.
+
+A run without its own ``characterise`` phase adopts the table's characterisation (and stores it).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bsdf_instrument.compensation import CompensationTable
+from bsdf_instrument.planning import Characterisation
+from bsdf_instrument.units import ARCSEC
+from drivers.errors import CalibrationError
+from sequences.phases.context import RunContext
+
+#: characterisation noise is a few arcsec / tens of µm (paper Table 1, §4.2); these are ~5x that
+FRAME_TOLERANCE_ARCSEC = 30.0
+FRAME_TOLERANCE_M = 2e-4
+
+
+def table_metadata(ctx: RunContext, **extra: Any) -> dict[str, Any]:
+    char = ctx.characterisation
+    return {
+        "bench_config_hash": ctx.bench.config_hash,
+        "bench_name": ctx.bench.name,
+        "run_id": ctx.store.run_id,
+        "characterisation": None if char is None else char.to_dict(),
+        **extra,
+    }
+
+
+def unpack_calibration(stored: Any) -> tuple[CompensationTable, list[dict[str, Any]]]:
+    """The store's calibration (``(table_dict, iterations)`` or a dict holding both) → objects."""
+    if isinstance(stored, tuple | list) and len(stored) == 2:
+        table_d, iterations = stored
+    elif isinstance(stored, dict) and "table" in stored:
+        table_d, iterations = stored["table"], stored.get("iterations", [])
+    else:
+        table_d, iterations = stored, []
+    return CompensationTable.from_dict(dict(table_d)), list(iterations or [])
+
+
+def _angle(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle (arcsec) between rotations or between unit vectors."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape == (3, 3):
+        c = (np.trace(a.T @ b) - 1) / 2
+    else:
+        c = float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)))
+    return float(np.arccos(np.clip(c, -1, 1)) / ARCSEC)
+
+
+def characterisation_differences(a: Characterisation, b: Characterisation) -> dict[str, float]:
+    """What moved between two characterisations: arcsec for rotations/vectors, m for positions."""
+    return {
+        "s1_in_s0_arcsec": _angle(a.s1_in_s0.rotation, b.s1_in_s0.rotation),
+        "s1_in_s0_m": float(np.linalg.norm(a.s1_in_s0.origin - b.s1_in_s0.origin)),
+        "tool_arcsec": _angle(a.tool.rotation, b.tool.rotation),
+        "tool_m": float(np.linalg.norm(a.tool.origin - b.tool.origin)),
+        "detector_axis_arcsec": _angle(a.detector_axis_s0, b.detector_axis_s0),
+        "detector_centre_m": float(np.linalg.norm(a.detector_centre_s0 - b.detector_centre_s0)),
+        "incident_arcsec": _angle(a.incident_s0, b.incident_s0),
+    }
+
+
+def check_compatible(table: CompensationTable, ctx: RunContext, origin: str) -> None:
+    meta = table.metadata
+    if meta.get("bench_config_hash") != ctx.bench.config_hash:
+        raise CalibrationError(
+            f"the compensation table of {origin} was made on another bench configuration "
+            f"(config hash {str(meta.get('bench_config_hash'))[:12]}…, this bench "
+            f"{ctx.bench.config_hash[:12]}…)",
+            hint="calibrate on this bench (a calibrate phase) or name a run made with this "
+                 "bench file")
+    theirs = meta.get("characterisation")
+    if theirs is None:
+        raise CalibrationError(f"the compensation table of {origin} records no characterisation",
+                               hint="recalibrate")
+    if ctx.characterisation is None:
+        return
+    diff = characterisation_differences(Characterisation.from_dict(theirs), ctx.characterisation)
+    bad = {k: v for k, v in diff.items()
+           if (k.endswith("_arcsec") and v > FRAME_TOLERANCE_ARCSEC)
+           or (k.endswith("_m") and v > FRAME_TOLERANCE_M)}
+    if bad:
+        worst = ", ".join(f"{k}={v:.3g}" for k, v in bad.items())
+        raise CalibrationError(
+            f"the compensation table of {origin} is stale: the bench changed since it was made "
+            f"({worst}; limits {FRAME_TOLERANCE_ARCSEC:g}\" and {1e3 * FRAME_TOLERANCE_M:g} mm)",
+            hint="recalibrate (add a calibrate phase) or find the moved part")
+
+
+def resolve(ctx: RunContext, spec: str) -> tuple[CompensationTable | None, str]:
+    """The table ``acquire`` should use for ``calibration: spec`` and a description of it."""
+    if spec == "none":
+        return None, "none (theoretical alignment only)"
+    if spec == "this":
+        if ctx.calibration is not None:
+            return ctx.calibration, "this run"
+        stored = ctx.store.load_calibration()
+        if stored:
+            table, _ = unpack_calibration(stored)
+            ctx.calibration = table
+            return table, "this run"
+        raise CalibrationError(
+            "acquire uses `calibration: this` but this run has no calibration",
+            hint="add a calibrate phase before acquire, name an earlier run folder, or "
+                 "write `calibration: none`")
+    from bsdf_instrument.store import RunStore
+
+    folder = Path(spec)
+    if not (folder / "run.sqlite").exists():
+        raise CalibrationError(f"{folder} is not a run folder (no run.sqlite)",
+                               hint="give the folder of a run that had a calibrate phase")
+    other = RunStore.open(folder)
+    try:
+        stored = other.load_calibration()
+    finally:
+        close = getattr(other, "close", None)
+        if close is not None:
+            close()
+    if not stored:
+        raise CalibrationError(f"the run {folder} holds no calibration",
+                               hint="give a run that had a calibrate phase")
+    table, _ = unpack_calibration(stored)
+    check_compatible(table, ctx, f"run {folder}")
+    if ctx.characterisation is None:
+        ctx.characterisation = Characterisation.from_dict(table.metadata["characterisation"])
+        ctx.store.save_characterisation(ctx.characterisation.to_dict())
+        ctx.log.info("characterisation_adopted", source=str(folder))
+    ctx.calibration = table
+    return table, f"run {folder}"
