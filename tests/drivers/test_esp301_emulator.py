@@ -207,3 +207,15 @@ def test_sim_error_queue_reports_unknown_commands(tmp_path: Path) -> None:
         drv.close()
     finally:
         rm.close()
+
+
+def test_registry_builds_the_driver_from_a_bench_entry(emulator: Esp301Emulator,
+                                                       clock: ManualClock) -> None:
+    from drivers.registry import DriverContext, create
+
+    stage = create("stage", "esp301", name="detector", address=emulator.visa_address,
+                   options={"timeout_s": 0.5, "home_mode": 2},
+                   context=DriverContext(clock=clock))
+    assert isinstance(stage, ESP301Stage) and stage.home_mode == 2
+    assert stage.connect().model == "ESP301"
+    stage.close()

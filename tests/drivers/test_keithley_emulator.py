@@ -279,3 +279,18 @@ def test_slow_reply_is_a_timeout_and_drop_is_a_transport_error() -> None:
         drv.connect()
         assert np.isfinite(drv.read(2).mean)
         drv.close()
+
+
+def test_registry_builds_both_models(tmp_path: Path) -> None:
+    from drivers.registry import DriverContext, create
+
+    for short, cls, address in (("keithley6485", Keithley6485, "GPIB0::14::INSTR"),
+                                ("keithley6487", Keithley6487, "GPIB0::22::INSTR")):
+        lib = f"{copy_to(short, tmp_path)}@sim"
+        meter = create("radiometer", short, name="pA", address=address,
+                       options={"timeout_s": 0.3, "samples_per_trigger": 1},
+                       context=DriverContext(visa_library=lib))
+        assert type(meter) is cls
+        assert short[-4:] in meter.connect().model
+        meter.close()
+        pyvisa.ResourceManager(lib).close()
