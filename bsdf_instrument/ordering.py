@@ -36,8 +36,8 @@ from bsdf_instrument.planning import FieldPlan
 from bsdf_instrument.timing import (
     DEFAULT_TIME_MODEL,
     BenchTimeModel,
-    robot_move_time,
     robot_moves,
+    robot_time_for,
     rotation_angle_between,
     sequence_time,
     stage_move_time,
@@ -78,10 +78,27 @@ def _transition(
 ) -> Arr:
     """Cost (s) of moving from (pose a, β a) to (pose b, β b), readings excluded: the concurrent
     move plus the tracker measurement a robot move requires. Symmetric in a and b."""
-    robot = robot_move_time(Ra, ta, Rb, tb, model)
+    angle = rotation_angle_between(Ra, Rb)
+    dist = np.linalg.norm(tb - ta, axis=-1)
+    robot = robot_time_for(angle, dist, model)
     stage = stage_move_time(ba, bb, model)
-    moved = robot_moves(rotation_angle_between(Ra, Rb), np.linalg.norm(tb - ta, axis=-1), model)
-    return np.maximum(robot, stage) + np.where(moved, model.tracker_measure_s, 0.0)
+    tracker = np.where(robot_moves(angle, dist, model), model.tracker_measure_s, 0.0)
+    return np.maximum(robot, stage) + tracker
+
+
+def _costs_from(
+    model: BenchTimeModel, Ra: Arr, ta: Arr, beta: float, Rb: Arr, tb: Arr, lo: Arr, hi: Arr
+) -> tuple[Arr, NDArray[np.bool_]]:
+    """Cheapest transition from one (pose, β) to each candidate group and whether to enter it
+    at its low-β end (sweep forward)."""
+    angle = rotation_angle_between(Ra, Rb)
+    dist = np.linalg.norm(tb - ta, axis=-1)
+    robot = robot_time_for(angle, dist, model)
+    tracker = np.where(robot_moves(angle, dist, model), model.tracker_measure_s, 0.0)
+    c_lo = np.maximum(robot, stage_move_time(beta, lo, model))
+    c_hi = np.maximum(robot, stage_move_time(beta, hi, model))
+    fw = c_lo <= c_hi
+    return np.where(fw, c_lo, c_hi) + tracker, fw
 
 
 class _Groups:
@@ -149,13 +166,8 @@ def _nearest_neighbour_tour(
                 break
         if cand.size == 0:
             cand = np.flatnonzero(~visited)
-        Ra, ta = groups.R[cur], groups.t[cur]
-        c_lo = _transition(model, Ra, ta, np.float64(beta), groups.R[cand], groups.t[cand],
-                           groups.lo[cand])
-        c_hi = _transition(model, Ra, ta, np.float64(beta), groups.R[cand], groups.t[cand],
-                           groups.hi[cand])
-        fw = c_lo <= c_hi
-        cost = np.where(fw, c_lo, c_hi)
+        cost, fw = _costs_from(model, groups.R[cur], groups.t[cur], beta,
+                               groups.R[cand], groups.t[cand], groups.lo[cand], groups.hi[cand])
         best = np.flatnonzero(cost == cost.min())
         pick = best[np.argmin(cand[best])]
         cur = int(cand[pick])

@@ -100,9 +100,8 @@ def trapezoid_time(distance: ArrayLike, speed: float, accel: float) -> Arr:
 def rotation_angle_between(Ra: ArrayLike, Rb: ArrayLike) -> Arr:
     """Geodesic angle (rad) between rotation stacks ``(..., 3, 3)``, accurate near 0 and π."""
     M = np.swapaxes(np.asarray(Ra, float), -1, -2) @ np.asarray(Rb, float)
-    skew = np.stack([M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0],
-                     M[..., 1, 0] - M[..., 0, 1]], axis=-1)
-    s = 0.5 * np.linalg.norm(skew, axis=-1)
+    s = 0.5 * np.sqrt((M[..., 2, 1] - M[..., 1, 2]) ** 2 + (M[..., 0, 2] - M[..., 2, 0]) ** 2
+                      + (M[..., 1, 0] - M[..., 0, 1]) ** 2)
     c = 0.5 * (np.trace(M, axis1=-2, axis2=-1) - 1.0)
     return np.arctan2(s, c)
 
@@ -116,12 +115,17 @@ def robot_move_time(
     the pose does not change."""
     angle = rotation_angle_between(R_from, R_to)
     dist = np.linalg.norm(np.asarray(t_to, float) - np.asarray(t_from, float), axis=-1)
+    return robot_time_for(angle, dist, model)
+
+
+def robot_time_for(angle: ArrayLike, dist: ArrayLike, model: BenchTimeModel) -> Arr:
+    """Robot move duration (s) for a reorientation ``angle`` (rad) and a displacement ``dist``
+    (m): the slower profile plus settling, 0 below the no-move thresholds."""
     move = np.maximum(
         trapezoid_time(angle, model.robot_angular_speed_rad_s, model.robot_angular_accel_rad_s2),
         trapezoid_time(dist, model.robot_linear_speed_m_s, model.robot_linear_accel_m_s2),
     )
-    moved = robot_moves(angle, dist, model)
-    return np.where(moved, move + model.robot_settle_s, 0.0)
+    return np.where(robot_moves(angle, dist, model), move + model.robot_settle_s, 0.0)
 
 
 def robot_moves(angle: ArrayLike, dist: ArrayLike, model: BenchTimeModel) -> NDArray[np.bool_]:
