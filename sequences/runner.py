@@ -197,6 +197,73 @@ def _metadata(bench: Any, sequence: Any, seed: int, time_scale: float | None,
     }
 
 
+ALPHA_MARGIN_DEG = 0.1
+
+
+def check_reachable(bench: Any, sequence: Any) -> None:
+    """Refuse, before anything moves, a field whose α (eq. 12) lies outside the stage angles the
+    characterisation will cover (α(β) ≈ |β|, with a small margin for the as-built offsets)."""
+    import numpy as np
+
+    from bsdf_instrument.alignment import field_alpha
+
+    if bench.geometry is None:
+        return
+    betas = np.degrees(np.abs(bench.geometry.characterisation_betas))
+    for spec in sequence.phases:
+        if spec.kind == "characterise" and spec.params.get("betas_deg"):
+            betas = np.abs(np.asarray(spec.params["betas_deg"], float))
+    lo, hi = float(betas.min()) + ALPHA_MARGIN_DEG, float(betas.max()) - ALPHA_MARGIN_DEG
+    for spec in sequence.phases:
+        if spec.fields is None:
+            continue
+        f = np.asarray(spec.fields, float)
+        alpha = np.degrees(field_alpha(f[:, 0], f[:, 1], f[:, 2], f[:, 3]))
+        bad = np.flatnonzero((alpha < lo) | (alpha > hi))
+        if bad.size:
+            i = int(bad[0])
+            label = getattr(spec, "label", spec.kind)
+            raise ConfigurationError(
+                f"field {i} [θi, φi, θs, φs] = {np.round(np.degrees(f[i]), 3).tolist()} deg has "
+                f"α = {alpha[i]:.3f} deg, outside the stage range {lo:.1f}..{hi:.1f} deg "
+                f"({bad.size} such fields)", file=str(sequence.path),
+                field=f"phases.{label}", value=np.round(np.degrees(f[i]), 3).tolist(),
+                hint="drop fields whose incidence and scatter directions are closer than the "
+                     "smallest characterisation angle (the detector would block the beam)")
+
+
+def check_calibration_sources(bench: Any, sequence: Any) -> None:
+    """Refuse, before the run starts, an acquire that names an earlier run's calibration made
+    on another bench configuration (the phase re-checks it, with the characterisation)."""
+    from bsdf_instrument.store import RunStore
+    from drivers.errors import CalibrationError
+
+    for spec in sequence.phases:
+        cal = str(spec.params.get("calibration", "this")) if spec.kind == "acquire" else "this"
+        if cal in ("this", "none"):
+            continue
+        folder = Path(cal)
+        if not (folder / "run.sqlite").is_file():
+            raise ConfigurationError("not a run folder (no run.sqlite)", file=str(sequence.path),
+                                     field=f"phases.{getattr(spec, 'label', spec.kind)}"
+                                           ".calibration", value=cal,
+                                     hint="name the folder of a run that had a calibrate phase")
+        other = RunStore.open(folder)
+        try:
+            stored = other.load_calibration()
+        finally:
+            other.close()
+        if stored is None:
+            raise CalibrationError(f"the run {folder} holds no calibration",
+                                   hint="name a run that had a calibrate phase")
+        made_for = stored[0].get("metadata", {}).get("bench_config_hash")
+        if made_for != bench.config_hash:
+            raise CalibrationError(
+                f"the calibration of run {folder} was made on another bench configuration "
+                f"(config hash {str(made_for)[:12]}…, this bench {bench.config_hash[:12]}…)",
+                hint="calibrate on this bench, or use the bench file that run used")
+
+
 def default_run_dir(sequence: Any) -> Path:
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
     return Path("runs") / f"{sequence.name}-{stamp}"
@@ -217,6 +284,8 @@ def prepare_new(
 
     sequence = load_sequence(sequence_file(sequence_path))
     bench = load_bench(bench_file(bench_path))
+    check_reachable(bench, sequence)
+    check_calibration_sources(bench, sequence)
     run_dir = Path(out) if out is not None else default_run_dir(sequence)
     if (run_dir / "run.sqlite").exists():
         raise ConfigurationError("this folder already holds a run", file=str(run_dir),

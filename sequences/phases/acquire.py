@@ -7,9 +7,11 @@
    beam (β = 0);
 3. for each field not yet stored: robot move, stage to β, ``samples`` readings, S_scat = mean −
    dark, BSDF = S_scat / (S_src·Ω_det·cos θi) with its 1σ: signal noise (standard errors of the
-   means) and the angle error of the error model (eq. 19: RSS of the calibrated control error
-   and the characterisation error, through eq. 5 — the Lambertian profile is the model's
-   assumption when the sample's own profile is unknown), stored in one transaction per point.
+   means) and the angle error of the error model (eq. 19: RSS of the control error and the
+   characterisation error, through eq. 5 — the Lambertian profile is the model's assumption
+   when the sample's own profile is unknown), stored in one transaction per point. The control
+   error of a field is the calibrated residual RSS the nearest-neighbour term of
+   :func:`neighbour_error_rad`: a field far from every calibrated one gets a larger error.
 
 A resumed run skips the indices already stored (``store.done_indices``) and measures a fresh
 reference and dark first: after an interruption the source may have drifted.
@@ -23,12 +25,14 @@ from typing import Any
 import numpy as np
 
 from bsdf_instrument.bsdf import bsdf_uncertainty
+from bsdf_instrument.compensation import field_keys
 from bsdf_instrument.error_model import (
     angle_error,
     characterisation_error,
     lambertian_relative_error,
 )
 from bsdf_instrument.planning import plan_fields
+from bsdf_instrument.rotations import geodesic_angle
 from bsdf_instrument.units import ARCSEC
 from drivers.errors import CalibrationError, ConfigurationError
 from sequences import logs
@@ -96,6 +100,26 @@ def angle_error_rad(ctx: RunContext, table: Any) -> tuple[float, float, float]:
     return control, charac, float(angle_error(control, charac))
 
 
+def neighbour_error_rad(table: Any, fields: np.ndarray) -> tuple[np.ndarray, float]:
+    """Extra orientation error of applying the *nearest* calibrated correction to a field that
+    was not calibrated: the rate at which the corrections change between calibrated fields
+    (median over pairs of angle(R_a, R_b) / key distance) times the distance to the nearest one.
+    Returns (per-field error rad, rate rad per unit key distance); zeros without two fields."""
+    f = np.asarray(fields, float)
+    if table is None or len(table) < 2:
+        return np.zeros(len(f)), 0.0
+    keys = field_keys(table.fields)
+    d = np.linalg.norm(keys[:, None, :] - keys[None, :, :], axis=-1)
+    w = np.asarray(geodesic_angle(table.r_corr[:, None], table.r_corr[None, :]), float)
+    iu = np.triu_indices(len(table), 1)
+    ok = d[iu] > 1e-9
+    if not ok.any():
+        return np.zeros(len(f)), 0.0
+    rate = float(np.median(w[iu][ok] / d[iu][ok]))
+    dist = np.min(np.linalg.norm(field_keys(f)[:, None, :] - keys[None, :, :], axis=-1), axis=1)
+    return rate * dist, rate
+
+
 def _range(params: dict[str, Any]) -> float | None:
     r = params.get("range_a", "auto")
     return None if r in (None, "auto") else float(r)
@@ -126,7 +150,10 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
         raise ConfigurationError("acquire needs the bench optics (Ω_det)", field="optics",
                                  file=str(ctx.bench.path))
     omega = float(optics.omega_det_sr)
-    control, charac, d_angle = angle_error_rad(ctx, table)
+    control0, charac, _ = angle_error_rad(ctx, table)
+    extra, rate = neighbour_error_rad(table, fields)
+    control = np.hypot(control0, extra)
+    d_angle = np.asarray(angle_error(control, charac), float)
     rel_angle = np.asarray(lambertian_relative_error(fields[:, 0], fields[:, 2], d_angle,
                                                      d_angle), float) * np.ones(len(fields))
     done = set(ctx.store.done_indices(phase.key))
@@ -134,8 +161,11 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
     ctx.summary.setdefault("points_planned", {})[phase.key] = len(fields)
     ctx.summary.setdefault("points", {})[phase.key] = len(done)
     ctx.log.info("acquisition_plan", fields=len(fields), done=len(done), todo=len(todo),
-                 calibration=source, control_arcsec=control / ARCSEC,
-                 charac_arcsec=charac / ARCSEC, angle_error_arcsec=d_angle / ARCSEC)
+                 calibration=source, control_calibrated_arcsec=control0 / ARCSEC,
+                 neighbour_rate_arcsec_per_unit=rate / ARCSEC,
+                 control_max_arcsec=float(control.max()) / ARCSEC,
+                 charac_arcsec=charac / ARCSEC,
+                 angle_error_max_arcsec=float(d_angle.max()) / ARCSEC)
     radiometer = ctx.instrument("radiometer")
     radiometer.configure(range_a=_range(params), nplc=float(params.get("nplc", 1.0)))
     radiometer.zero_correct()
@@ -160,7 +190,7 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
                 phi_s=float(fields[i, 3]), beta=float(beta), s_scat=float(s_scat),
                 s_scat_std=float(s_scat_std), s_src=float(ref["s_src"]),
                 s_dark=float(ref["s_dark"]), bsdf=float(value), bsdf_std=float(std),
-                orientation_error=float(control), true_bsdf=true, time=float(t),
+                orientation_error=float(control[i]), true_bsdf=true, time=float(t),
             )
             ctx.store.add_point(rec)
             ctx.log.debug("point_stored", bsdf=float(value), bsdf_std=float(std),

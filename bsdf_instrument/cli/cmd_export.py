@@ -1,0 +1,43 @@
+"""``bsdf-bench export``: a run's points as CSV or a Zemax tabular ``.bsdf`` file."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "export"
+HELP = "export a run's measured points as CSV or Zemax .bsdf"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("run_dir", metavar="RUN_DIR", help="the run folder")
+    p.add_argument("--format", choices=("csv", "zemax"), default="csv")
+    p.add_argument("--output", metavar="FILE", default=None,
+                   help="file to write (default: RUN_DIR/exports/<phase>.csv|.bsdf)")
+    p.add_argument("--phase", default="acquire",
+                   help="which acquisition (acquire, acquire-2, ...; default acquire)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from bsdf_instrument.exports import export_csv, export_zemax
+    from bsdf_instrument.store import RunStore
+    from drivers.errors import ConfigurationError
+
+    store = RunStore.open(Path(args.run_dir))
+    try:
+        if not store.points(args.phase):
+            raise ConfigurationError(f"no points stored for phase {args.phase!r}",
+                                     file=str(args.run_dir), field="--phase", value=args.phase,
+                                     hint="run or resume the sequence first")
+        export = export_csv if args.format == "csv" else export_zemax
+        try:
+            out = export(store, args.output, phase=args.phase)
+        except ValueError as exc:
+            raise ConfigurationError(f"cannot export as {args.format}: {exc}",
+                                     file=str(args.run_dir), field="--format",
+                                     value=args.format) from exc
+    finally:
+        store.close()
+    print(out)
+    return 0
