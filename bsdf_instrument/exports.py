@@ -1,0 +1,371 @@
+"""Exports of a run's points: CSV (one row per point) and Zemax tabular BSDF (``.bsdf``).
+
+Zemax/Radiant tabular BSDF (metrology.md §1.3): ``ScatterRadial``/``ScatterAzimuth`` are measured
+about the *specular* direction, rows = azimuth, columns = radial, one ``TIS`` + nAz × nRad block
+per (SampleRotation, AngleOfIncidence). Our points are in the sample's normal frame, so each grid
+node is mapped back to the normal frame and the BSDF there is interpolated from the measured
+points of that incidence.
+
+Convention (the ANSYS converter's, derived in docs/files.md): with the incidence azimuth rotated
+to φ = 0, the specular direction is s = (−sin θi, 0, cos θi); azimuth 0 is t0 = (cos θi, 0,
+sin θi) (from the specular direction towards the normal), azimuth 90° is t90 = s × t0 = +Y. A
+node (radial r, azimuth a) is d = cos r·s + sin r·(cos a·t0 + sin a·t90). ``SampleRotation`` is
+the incidence azimuth φi (deg) [the 90° offset to Zemax's "normal of the plane of incidence"
+definition is unverified; irrelevant for a single rotation]. ``AngleOfIncidence`` is θi. Nodes
+below the horizon (θs ≥ 90°) are 0.
+
+Interpolation: linear in the projected disk (sin θs cos φ, sin θs sin φ) between measured
+directions (Delaunay), nearest measured direction outside their hull (counted and written as a
+comment). For a Lambertian sample every measured value is ρ/π, so the map is exact. Otherwise
+the error is the linear-interpolation error of the BSDF over one measured spacing, and
+extrapolated nodes carry the difference between the nearest measured direction and the node.
+TIS = ∫∫ BSDF cos θs sin θs dθs dφs over the normal-frame hemisphere (midpoint rule, 0.5° × 1°),
+from the same interpolant.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.interpolate import LinearNDInterpolator
+from scipy.spatial import QhullError, cKDTree
+
+from drivers.errors import ConfigurationError
+
+from .store import PointRecord, RunStore, confined
+
+Arr = NDArray[np.float64]
+
+CSV_COLUMNS = ("phase", "field_index", "theta_i_deg", "phi_i_deg", "theta_s_deg", "phi_s_deg",
+               "bsdf_sr-1", "bsdf_std_sr-1", "beta_deg", "s_scat_A", "s_scat_std_A", "s_src_A",
+               "s_dark_A", "orientation_error_arcsec", "true_bsdf_sr-1", "time_s")
+SYMMETRIES = ("PlaneSymmetrical", "Asymmetrical")
+_ARCSEC = math.pi / 180 / 3600
+
+
+def _output(store: RunStore, path: str | Path | None, default: str, within_run: bool) -> Path:
+    """Where an export goes: the run's exports/ by default; confined when ``within_run``."""
+    if path is None:
+        out = store.exports_dir / default
+    elif within_run:
+        out = confined(store.run_dir, path)
+    else:
+        out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+# --- CSV -------------------------------------------------------------------------------------
+def _fmt(v: float | None, scale: float = 1.0) -> str:
+    return "" if v is None or not math.isfinite(v) else repr(float(v) * scale)
+
+
+def export_csv(store: RunStore, path: str | Path | None = None, *, phase: str | None = "acquire",
+               within_run: bool = False) -> Path:
+    """One row per point, angles in degrees (see :data:`CSV_COLUMNS`). Returns the path.
+
+    ``path`` None → ``<run>/exports/points.csv``; ``within_run=True`` → ``path`` is relative to
+    the run folder and may not leave it; otherwise any path the caller gives.
+    """
+    out = _output(store, path, "points.csv" if phase is None else f"{phase}.csv", within_run)
+    d = 180.0 / math.pi
+    with out.open("w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(CSV_COLUMNS)
+        for p in store.points(phase):
+            w.writerow([p.phase, p.field_index, _fmt(p.theta_i, d), _fmt(p.phi_i, d),
+                        _fmt(p.theta_s, d), _fmt(p.phi_s, d), _fmt(p.bsdf), _fmt(p.bsdf_std),
+                        _fmt(p.beta, d), _fmt(p.s_scat), _fmt(p.s_scat_std), _fmt(p.s_src),
+                        _fmt(p.s_dark), _fmt(p.orientation_error, 1 / _ARCSEC),
+                        _fmt(p.true_bsdf), _fmt(p.time)])
+    return out
+
+
+# --- frames --------------------------------------------------------------------------------
+def normal_to_specular(theta_i: ArrayLike, theta_s: ArrayLike, phi_rel: ArrayLike
+                       ) -> tuple[Arr, Arr]:
+    """Normal-frame scatter direction (θs, φs − φi) → (radial, azimuth) about specular, rad.
+
+    Azimuth in [0, 2π)."""
+    ti, ts, ph = (np.asarray(x, float) for x in (theta_i, theta_s, phi_rel))
+    d = np.stack(np.broadcast_arrays(np.sin(ts) * np.cos(ph), np.sin(ts) * np.sin(ph),
+                                     np.cos(ts)), axis=-1)
+    s = np.stack(np.broadcast_arrays(-np.sin(ti), 0.0 * ti, np.cos(ti)), axis=-1)
+    t0 = np.stack(np.broadcast_arrays(np.cos(ti), 0.0 * ti, np.sin(ti)), axis=-1)
+    radial = np.arctan2(np.linalg.norm(np.cross(d, s), axis=-1), np.sum(d * s, axis=-1))
+    az = np.arctan2(d[..., 1], np.sum(d * t0, axis=-1)) % (2 * np.pi)
+    return radial, az
+
+
+def specular_to_normal(theta_i: ArrayLike, radial: ArrayLike, azimuth: ArrayLike
+                       ) -> tuple[Arr, Arr]:
+    """(radial, azimuth) about specular → normal-frame (θs, φs − φi), rad; θs may exceed π/2
+    (below the horizon)."""
+    ti, r, a = (np.asarray(x, float) for x in (theta_i, radial, azimuth))
+    st, ct = np.sin(ti), np.cos(ti)
+    x = np.cos(r) * (-st) + np.sin(r) * np.cos(a) * ct
+    y = np.sin(r) * np.sin(a)
+    z = np.cos(r) * ct + np.sin(r) * np.cos(a) * st
+    return np.arctan2(np.hypot(x, y), z), np.arctan2(y, x)
+
+
+class HemisphereInterpolant:
+    """BSDF over normal-frame directions of one incidence, from scattered measured points.
+
+    Linear in the projected disk inside the measured hull, nearest direction outside.
+    ``fold=True`` mirrors φ → −φ (plane-symmetric data).
+    """
+
+    def __init__(self, theta_s: ArrayLike, phi_rel: ArrayLike, values: ArrayLike,
+                 fold: bool = False):
+        self.fold = fold
+        u = self._unit(np.asarray(theta_s, float), np.asarray(phi_rel, float))
+        v = np.asarray(values, float)
+        key = np.round(u, 9)
+        uniq, inverse = np.unique(key, axis=0, return_inverse=True)
+        inverse = inverse.ravel()
+        sums = np.zeros(len(uniq))
+        np.add.at(sums, inverse, v)
+        self.values = sums / np.bincount(inverse)
+        self.u = uniq
+        self.tree = cKDTree(self.u)
+        self.linear: LinearNDInterpolator | None = None
+        xy = self.u[:, :2]
+        if len(xy) >= 3 and np.linalg.matrix_rank(xy - xy.mean(axis=0), tol=1e-9) == 2:
+            try:
+                self.linear = LinearNDInterpolator(xy, self.values)
+            except QhullError:
+                self.linear = None
+
+    def _unit(self, theta: Arr, phi: Arr) -> Arr:
+        u = np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)],
+                     axis=-1)
+        if self.fold:
+            u[..., 1] = np.abs(u[..., 1])
+        return u
+
+    def __call__(self, theta_s: ArrayLike, phi_rel: ArrayLike) -> tuple[Arr, NDArray[np.bool_]]:
+        """(values, extrapolated mask) at the given normal-frame directions."""
+        u = self._unit(np.asarray(theta_s, float), np.asarray(phi_rel, float))
+        shape = u.shape[:-1]
+        flat = u.reshape(-1, 3)
+        out = np.full(len(flat), np.nan)
+        if self.linear is not None:
+            out = np.asarray(self.linear(flat[:, :2]), float).ravel()
+        miss = ~np.isfinite(out)
+        if np.any(miss):
+            _, idx = self.tree.query(flat[miss])
+            out[miss] = self.values[idx]
+        return out.reshape(shape), miss.reshape(shape)
+
+
+def hemisphere_tis(interp: HemisphereInterpolant, n_theta: int = 180, n_phi: int = 360
+                   ) -> tuple[float, float]:
+    """(TIS, share of TIS from extrapolated directions): ∫∫ f cos θ sin θ dθ dφ, midpoint rule."""
+    dt, dp = (math.pi / 2) / n_theta, 2 * math.pi / n_phi
+    th = (np.arange(n_theta) + 0.5) * dt
+    ph = (np.arange(n_phi) + 0.5) * dp - math.pi
+    T, P = np.meshgrid(th, ph, indexing="ij")
+    f, extra = interp(T, P)
+    w = np.cos(T) * np.sin(T) * dt * dp
+    tis = float(np.sum(f * w))
+    share = float(np.sum((f * w)[extra]) / tis) if tis else 0.0
+    return tis, share
+
+
+# --- Zemax tabular BSDF ----------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class ZemaxBsdf:
+    """A Zemax tabular BSDF: angles in degrees, ``data[rot, aoi, az, rad]`` in sr⁻¹."""
+
+    symmetry: str
+    sample_rotation: Arr
+    angle_of_incidence: Arr
+    azimuth: Arr
+    radial: Arr
+    tis: Arr  # (nRot, nAoI)
+    data: Arr  # (nRot, nAoI, nAz, nRad)
+    spectral_content: str = "Monochrome"
+    scatter_type: str = "BRDF"
+    comments: tuple[str, ...] = ()
+
+
+def _grid_line(values: Arr) -> str:
+    return "\t".join(f"{v:g}" for v in values)
+
+
+def write_zemax(table: ZemaxBsdf, path: str | Path) -> Path:
+    """Write ``table`` in the Zemax tabular format (Source Measured, Monochrome)."""
+    p = Path(path)
+    lines = [f"# {c}" for c in table.comments]
+    lines += ["Source\tMeasured", f"Symmetry\t{table.symmetry}",
+              f"SpectralContent\t{table.spectral_content}", f"ScatterType\t{table.scatter_type}"]
+    for name, values in (("SampleRotation", table.sample_rotation),
+                         ("AngleOfIncidence", table.angle_of_incidence),
+                         ("ScatterAzimuth", table.azimuth), ("ScatterRadial", table.radial)):
+        lines += [f"{name}\t{len(values)}", _grid_line(values)]
+    lines += ["", table.spectral_content, "DataBegin"]
+    for r in range(len(table.sample_rotation)):
+        for a in range(len(table.angle_of_incidence)):
+            lines.append(f"TIS\t{table.tis[r, a]:.6g}")
+            lines += ["\t".join(f"{v:.6e}" for v in row) for row in table.data[r, a]]
+    lines.append("DataEnd")
+    p.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return p
+
+
+def read_zemax(path: str | Path) -> ZemaxBsdf:
+    """Parse a Zemax tabular BSDF (Monochrome); errors are ConfigurationErrors with the line."""
+    p = Path(path)
+    try:
+        raw = p.read_text(encoding="utf-8", errors="strict").splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigurationError(f"cannot read the BSDF file: {exc}", file=str(p)) from None
+    comments = tuple(ln.lstrip("#").strip() for ln in raw if ln.lstrip().startswith("#"))
+    tokens = [(i + 1, ln.split()) for i, ln in enumerate(raw)
+              if ln.strip() and not ln.lstrip().startswith("#")]
+    pos = 0
+
+    def err(msg: str) -> ConfigurationError:
+        line = tokens[pos][0] if pos < len(tokens) else len(raw)
+        return ConfigurationError(msg, file=str(p), line=line)
+
+    def take(keyword: str) -> list[str]:
+        nonlocal pos
+        if pos >= len(tokens) or tokens[pos][1][0] != keyword:
+            got = tokens[pos][1][0] if pos < len(tokens) else "end of file"
+            raise err(f"expected {keyword!r}, found {got!r}")
+        out = tokens[pos][1][1:]
+        pos += 1
+        return out
+
+    def numbers(n: int) -> Arr:
+        nonlocal pos
+        vals: list[float] = []
+        while len(vals) < n:
+            if pos >= len(tokens):
+                raise err(f"expected {n} numbers, found {len(vals)}")
+            try:
+                vals += [float(t) for t in tokens[pos][1]]
+            except ValueError:
+                raise err(f"expected numbers, found {' '.join(tokens[pos][1])!r}") from None
+            pos += 1
+        if len(vals) != n:
+            raise err(f"expected {n} numbers, found {len(vals)}")
+        return np.asarray(vals)
+
+    def count(keyword: str) -> Arr:
+        arg = take(keyword)
+        try:
+            n = int(arg[0])
+        except (IndexError, ValueError):
+            raise err(f"{keyword} needs a count") from None
+        return numbers(n)
+
+    head = {k: take(k) for k in ("Source", "Symmetry", "SpectralContent", "ScatterType")}
+    rot, aoi = count("SampleRotation"), count("AngleOfIncidence")
+    az, rad = count("ScatterAzimuth"), count("ScatterRadial")
+    spectral = head["SpectralContent"][0] if head["SpectralContent"] else ""
+    if spectral != "Monochrome":
+        raise err(f"only Monochrome is supported, got {spectral!r}")
+    take("Monochrome")
+    take("DataBegin")
+    tis = np.zeros((rot.size, aoi.size))
+    data = np.zeros((rot.size, aoi.size, az.size, rad.size))
+    for r in range(rot.size):
+        for a in range(aoi.size):
+            t = take("TIS")
+            try:
+                tis[r, a] = float(t[0])
+            except (IndexError, ValueError):
+                raise err("TIS needs a value") from None
+            data[r, a] = numbers(az.size * rad.size).reshape(az.size, rad.size)
+    take("DataEnd")
+    return ZemaxBsdf(symmetry=head["Symmetry"][0], sample_rotation=rot, angle_of_incidence=aoi,
+                     azimuth=az, radial=rad, tis=tis, data=data, spectral_content=spectral,
+                     scatter_type=head["ScatterType"][0], comments=comments)
+
+
+def zemax_table(points: list[PointRecord], *, symmetry: str = "auto",
+                radial_deg: ArrayLike | None = None, azimuth_deg: ArrayLike | None = None,
+                value: str = "bsdf") -> ZemaxBsdf:
+    """Map measured points onto a Zemax grid (see the module docstring for the convention).
+
+    ``symmetry="auto"``: PlaneSymmetrical when every point lies on one side of (or in) the plane
+    of incidence, else Asymmetrical. Defaults: radial 0..90° by 2°, azimuth 0..180° (or 0..360°)
+    by 5°. ``value`` is "bsdf" (measured) or "true_bsdf" (twin truth).
+    """
+    if not points:
+        raise ConfigurationError("no points to export", field="points",
+                                 hint="run an acquire phase first")
+    arr = np.array([[p.theta_i, p.phi_i, p.theta_s, p.phi_s] for p in points], float)
+    vals = np.array([getattr(p, value) for p in points], dtype=float)
+    if not np.all(np.isfinite(vals)):
+        raise ConfigurationError(f"some points have no {value}", field=value)
+    phi_rel = arr[:, 3] - arr[:, 1]
+    side = np.sin(phi_rel)
+    if symmetry == "auto":
+        one_side = np.all(side >= -1e-9) or np.all(side <= 1e-9)
+        symmetry = "PlaneSymmetrical" if one_side else "Asymmetrical"
+    if symmetry not in SYMMETRIES:
+        raise ConfigurationError(f"unknown symmetry {symmetry!r}", field="symmetry",
+                                 value=symmetry, hint="PlaneSymmetrical or Asymmetrical")
+    fold = symmetry == "PlaneSymmetrical"
+    rad = np.arange(0.0, 90.0 + 1e-9, 2.0) if radial_deg is None else np.asarray(radial_deg, float)
+    if azimuth_deg is None:
+        az = np.arange(0.0, (180.0 if fold else 360.0) + 1e-9, 5.0)
+    else:
+        az = np.asarray(azimuth_deg, float)
+    ti_deg = np.round(np.degrees(arr[:, 0]), 6)
+    pi_deg = np.round(np.degrees(arr[:, 1]) % 360.0, 6)
+    aois, rots = np.unique(ti_deg), np.unique(pi_deg)
+    data = np.zeros((rots.size, aois.size, az.size, rad.size))
+    tis = np.zeros((rots.size, aois.size))
+    n_extra = 0
+    share_max = 0.0
+    A, R = np.meshgrid(np.radians(az), np.radians(rad), indexing="ij")
+    for r_i, rot in enumerate(rots):
+        for a_i, aoi in enumerate(aois):
+            sel = (ti_deg == aoi) & (pi_deg == rot)
+            if not np.any(sel):
+                raise ConfigurationError(
+                    f"no points at incidence θi={aoi:g}°, φi={rot:g}°: a Zemax file needs every "
+                    "(SampleRotation, AngleOfIncidence) pair", field="points",
+                    hint="export the CSV instead, or measure the full incidence grid")
+            interp = HemisphereInterpolant(arr[sel, 2], phi_rel[sel], vals[sel], fold=fold)
+            ts, pr = specular_to_normal(math.radians(aoi), R, A)
+            f, extra = interp(ts, pr)
+            above = ts < math.pi / 2 - 1e-12
+            data[r_i, a_i] = np.where(above, f, 0.0)
+            n_extra += int(np.sum(extra & above))
+            tis[r_i, a_i], share = hemisphere_tis(interp)
+            share_max = max(share_max, share)
+    comments = (
+        "bsdf-instrument export: specular-frame grid interpolated from normal-frame points",
+        "convention: azimuth 0 = from specular towards the normal, 90 = sample +Y side; "
+        "SampleRotation = incidence azimuth phi_i",
+        f"grid nodes filled from the nearest measured direction (outside the measured hull): "
+        f"{n_extra} of {data.size}",
+        f"largest share of a TIS from extrapolated directions: {share_max:.3f}",
+    )
+    return ZemaxBsdf(symmetry=symmetry, sample_rotation=rots, angle_of_incidence=aois,
+                     azimuth=az, radial=rad, tis=tis, data=data, comments=comments)
+
+
+def export_zemax(store: RunStore, path: str | Path | None = None, *, phase: str = "acquire",
+                 within_run: bool = False, symmetry: str = "auto",
+                 radial_deg: ArrayLike | None = None, azimuth_deg: ArrayLike | None = None,
+                 value: str = "bsdf") -> Path:
+    """Write the run's points of ``phase`` as a Zemax ``.bsdf`` (path rules as export_csv)."""
+    out = _output(store, path, f"{phase}.bsdf", within_run)
+    table = zemax_table(store.points(phase), symmetry=symmetry, radial_deg=radial_deg,
+                        azimuth_deg=azimuth_deg, value=value)
+    meta = store.metadata
+    extra = (f"run {store.run_id}; sample {meta.get('sample', {}).get('id', '')}; "
+             f"wavelength_m {meta.get('wavelength_m')}",)
+    return write_zemax(ZemaxBsdf(**{**table.__dict__, "comments": extra + table.comments}), out)
