@@ -14,7 +14,7 @@ compensation corrections are respected):
    inside a group the stage sweeps β monotonically, up or down (boustrophedon), entering at the
    end nearest to where the stage is;
 2. order the groups by a greedy nearest-neighbour tour on the time model's transition cost
-   (max(robot, stage) + tracker), candidates proposed by a KD-tree on a pose embedding so that
+   (max(robot, stage) [+ tracker]), candidates proposed by a KD-tree on a pose embedding so that
    100 000 groups need no N×N matrix;
 3. improve the tour by 2-opt segment reversals (exact for oriented groups: reversing a segment
    reverses each group's sweep and keeps its inner transitions) when the groups are few enough;
@@ -73,17 +73,23 @@ def pose_groups(plan: FieldPlan, model: BenchTimeModel = DEFAULT_TIME_MODEL) -> 
     return rank[inverse]
 
 
+def _tracker(model: BenchTimeModel, angle: Arr, dist: Arr) -> Arr | float:
+    """Tracker time (s) a move of ``angle``/``dist`` adds."""
+    if not model.track_after_robot_move:
+        return 0.0
+    return np.where(robot_moves(angle, dist, model), model.tracker_measure_s, 0.0)
+
+
 def _transition(
     model: BenchTimeModel, Ra: Arr, ta: Arr, ba: Arr, Rb: Arr, tb: Arr, bb: Arr
 ) -> Arr:
     """Cost (s) of moving from (pose a, β a) to (pose b, β b), readings excluded: the concurrent
-    move plus the tracker measurement a robot move requires. Symmetric in a and b."""
+    move plus the tracker measurement a robot move may require. Symmetric in a and b."""
     angle = rotation_angle_between(Ra, Rb)
     dist = np.linalg.norm(tb - ta, axis=-1)
     robot = robot_time_for(angle, dist, model)
     stage = stage_move_time(ba, bb, model)
-    tracker = np.where(robot_moves(angle, dist, model), model.tracker_measure_s, 0.0)
-    return np.maximum(robot, stage) + tracker
+    return np.maximum(robot, stage) + _tracker(model, angle, dist)
 
 
 def _costs_from(
@@ -94,7 +100,7 @@ def _costs_from(
     angle = rotation_angle_between(Ra, Rb)
     dist = np.linalg.norm(tb - ta, axis=-1)
     robot = robot_time_for(angle, dist, model)
-    tracker = np.where(robot_moves(angle, dist, model), model.tracker_measure_s, 0.0)
+    tracker = _tracker(model, angle, dist)
     c_lo = np.maximum(robot, stage_move_time(beta, lo, model))
     c_hi = np.maximum(robot, stage_move_time(beta, hi, model))
     fw = c_lo <= c_hi

@@ -2,7 +2,8 @@
 
 A point of an acquisition costs the robot move to its flange pose and the stage move to its β —
 the two move at the same time, so the slower one counts — then the readings: the radiometer
-integration and, when the robot moved, a tracker measurement of the sample frame S3. A move that
+integration and, optionally after a robot move, a tracker measurement of the sample frame S3
+(the acquire phase does not re-measure S3; a validation run does). A move that
 does not change the commanded value (below ``*_min_move_*``) costs nothing: no motion, no settling
 and no new tracker measurement.
 
@@ -39,8 +40,10 @@ class BenchTimeModel:
     ``stage_accel_rad_s2``, ``stage_settle_s``. Radiometer: one reading of ``radiometer_samples``
     samples integrates ``samples × nplc / line_frequency_hz`` plus ``radiometer_overhead_s``
     (range/trigger/transfer). ``tracker_measure_s`` is one S3 measurement (all sample SMRs),
-    taken after each robot move. Moves smaller than ``robot_min_move_rad`` / ``robot_min_move_m``
-    / ``stage_min_move_rad`` are not commanded.
+    paid after each robot move only when ``track_after_robot_move`` — the acquire phase reads
+    without re-measuring S3 (its control error is the calibration's residual), a Table-2 style
+    validation measures S3 at every field. Moves smaller than ``robot_min_move_rad`` /
+    ``robot_min_move_m`` / ``stage_min_move_rad`` are not commanded.
     """
 
     robot_angular_speed_rad_s: float = math.radians(20.0)
@@ -56,6 +59,7 @@ class BenchTimeModel:
     line_frequency_hz: float = 50.0
     radiometer_overhead_s: float = 0.1
     tracker_measure_s: float = 2.0
+    track_after_robot_move: bool = False
     robot_min_move_rad: float = 1e-9
     robot_min_move_m: float = 1e-9
     stage_min_move_rad: float = 1e-9
@@ -149,8 +153,8 @@ def point_time(
     model: BenchTimeModel = DEFAULT_TIME_MODEL,
 ) -> Arr:
     """Cost (s) of one point: max(robot, stage) (concurrent moves) + the radiometer reading + a
-    tracker measurement of S3 where the robot moved."""
-    moved = np.asarray(robot_moved, dtype=bool)
+    tracker measurement of S3 where the robot moved (if the model tracks after moves)."""
+    moved = np.asarray(robot_moved, dtype=bool) & model.track_after_robot_move
     return (np.maximum(np.asarray(robot_s, float), np.asarray(stage_s, float)) + model.read_s
             + np.where(moved, model.tracker_measure_s, 0.0))
 
@@ -160,8 +164,9 @@ def point_times(
 ) -> Arr:
     """Per-point cost (s) of visiting the fields of ``plan`` in ``order``.
 
-    The first point is taken as reached (robot and stage already there; it pays its readings and
-    one tracker measurement); every later point pays the move from its predecessor.
+    The first point is taken as reached (robot and stage already there; it pays its readings and,
+    if the model tracks after moves, one tracker measurement); every later point pays the move
+    from its predecessor.
     """
     idx = np.asarray(order, dtype=np.int64)
     if idx.ndim != 1:

@@ -135,20 +135,24 @@ def test_two_opt_never_lengthens_the_nearest_neighbour_tour() -> None:
 
 @settings(max_examples=25)
 @given(
+    tracked=st.booleans(),
     theta_i=st.lists(st.sampled_from([0, 10, 25, 40, 60]), min_size=1, max_size=3, unique=True),
     theta_s=st.lists(st.integers(0, 75), min_size=1, max_size=5, unique=True),
     phi_s=st.lists(st.integers(0, 359), min_size=1, max_size=5, unique=True),
     shuffle=st.integers(0, 2**31 - 1),
 )
-def test_never_slower_than_file_order_on_random_grids(theta_i, theta_s, phi_s, shuffle) -> None:
+def test_never_slower_than_file_order_on_random_grids(
+    tracked, theta_i, theta_s, phi_s, shuffle
+) -> None:
     f = grid(theta_i, [0], theta_s, phi_s)
     if len(f) == 0:
         return
     f = f[np.random.default_rng(shuffle).permutation(len(f))]
     plan = plan_of(f)
-    order = order_fields(plan, MODEL)
+    model = BenchTimeModel(track_after_robot_move=tracked)
+    order = order_fields(plan, model)
     assert is_permutation(order, len(plan))
-    assert sequence_time(plan, order, MODEL) <= sequence_time(plan, None, MODEL) + 1e-9
+    assert sequence_time(plan, order, model) <= sequence_time(plan, None, model) + 1e-9
 
 
 def test_file_method_and_trivial_plans() -> None:

@@ -118,10 +118,16 @@ def test_stage_move_time_units_and_monotonicity() -> None:
 
 def test_point_time_runs_moves_concurrently_and_adds_readings() -> None:
     m = BenchTimeModel(radiometer_samples=10, radiometer_nplc=2.0, line_frequency_hz=60.0,
-                       radiometer_overhead_s=0.05, tracker_measure_s=1.5)
+                       radiometer_overhead_s=0.05, tracker_measure_s=1.5,
+                       track_after_robot_move=True)
     assert m.read_s == pytest.approx(10 * 2.0 / 60.0 + 0.05)
-    got = point_time(np.array([3.0, 0.0]), np.array([1.0, 2.0]), np.array([True, False]), m)
-    np.testing.assert_allclose(got, [3.0 + m.read_s + 1.5, 2.0 + m.read_s])
+    robot, stage, moved = np.array([3.0, 0.0]), np.array([1.0, 2.0]), np.array([True, False])
+    np.testing.assert_allclose(point_time(robot, stage, moved, m),
+                               [3.0 + m.read_s + 1.5, 2.0 + m.read_s])
+    untracked = BenchTimeModel(radiometer_samples=10, radiometer_nplc=2.0, line_frequency_hz=60.0,
+                               radiometer_overhead_s=0.05, tracker_measure_s=1.5)
+    np.testing.assert_allclose(point_time(robot, stage, moved, untracked),
+                               [3.0 + m.read_s, 2.0 + m.read_s])
 
 
 def test_invalid_parameters_are_refused_by_name() -> None:
@@ -134,20 +140,21 @@ def test_invalid_parameters_are_refused_by_name() -> None:
 
 
 def test_sequence_time_sums_point_times_and_counts_one_tracker_per_robot_move() -> None:
+    model = BenchTimeModel(track_after_robot_move=True)
     char = characterisation()
     # normal incidence, one φs: one sample pose, β = θs sweeps on the stage alone
     ts = np.radians([20.0, 40.0, 60.0, 30.0])
     f = np.stack([np.zeros(4), np.zeros(4), ts, np.full(4, np.pi)], axis=-1)
     plan = plan_fields(char, f)
-    pts = point_times(plan, np.arange(4), MODEL)
-    assert sequence_time(plan, None, MODEL) == pytest.approx(pts.sum())
-    stage = stage_move_time(plan.beta[:-1], plan.beta[1:], MODEL)
-    expect = 4 * MODEL.read_s + MODEL.tracker_measure_s + stage.sum()
-    assert sequence_time(plan, None, MODEL) == pytest.approx(expect)
+    pts = point_times(plan, np.arange(4), model)
+    assert sequence_time(plan, None, model) == pytest.approx(pts.sum())
+    stage = stage_move_time(plan.beta[:-1], plan.beta[1:], model)
+    expect = 4 * model.read_s + model.tracker_measure_s + stage.sum()
+    assert sequence_time(plan, None, model) == pytest.approx(expect)
     # a second φs needs a robot move, its settling and a tracker measurement
     f2 = np.vstack([f, [[0.0, 0.0, ts[-1], np.pi / 2]]])
     plan2 = plan_fields(char, f2)
-    extra = sequence_time(plan2, None, MODEL) - sequence_time(plan, None, MODEL)
-    assert extra >= MODEL.robot_settle_s + MODEL.tracker_measure_s + MODEL.read_s
+    extra = sequence_time(plan2, None, model) - sequence_time(plan, None, model)
+    assert extra >= model.robot_settle_s + model.tracker_measure_s + model.read_s
     with pytest.raises(ValueError, match="1-D"):
-        point_times(plan, np.zeros((2, 2), dtype=int), MODEL)
+        point_times(plan, np.zeros((2, 2), dtype=int), model)
