@@ -16,7 +16,7 @@ needs (the twin's ``sim`` drivers need the twin) override it.
 from __future__ import annotations
 
 import importlib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from typing import Any
@@ -48,14 +48,20 @@ class DriverContext:
     """What a driver may need from the application besides its own config.
 
     ``visa_library`` selects the pyvisa back end (``@py``, ``/path/file.yaml@sim``); ``twin`` is
-    the bench twin for ``sim`` drivers; ``clock`` is injected everywhere.
+    the bench twin for ``sim`` drivers; ``clock`` is injected everywhere. ``visa_resolver`` turns
+    symbolic library names of bench files (``packaged:keithley6485``) into real specs; it is
+    applied to the context's library and to an instrument's ``options.visa_library``.
     """
 
     visa_library: str = "@py"
     resource_manager: Any = None
     twin: Any = None
     clock: Clock = SYSTEM_CLOCK
+    visa_resolver: Callable[[str], str] | None = None
     extras: dict[str, Any] = field(default_factory=dict)
+
+    def resolve(self, spec: str) -> str:
+        return self.visa_resolver(spec) if self.visa_resolver else spec
 
 
 def _load(path: str, *, what: str) -> type:
@@ -136,16 +142,21 @@ def create(
     """Build (not connect) the instrument a bench file describes."""
     cls = resolve(driver, role)
     ctx = context or DriverContext()
+    opts = dict(options or {})
+    if "visa_library" in opts:
+        opts["visa_library"] = ctx.resolve(str(opts["visa_library"]))
+    if ctx.visa_resolver is not None:
+        ctx = DriverContext(**{**ctx.__dict__, "visa_library": ctx.resolve(ctx.visa_library)})
     factory = getattr(cls, "from_config", None)
     if factory is None:
         raise ConfigurationError(
             f"{cls.__qualname__} has no from_config()", field="driver", value=driver
         )
     try:
-        return factory(name=name, address=address, options=dict(options or {}), context=ctx)
+        return factory(name=name, address=address, options=opts, context=ctx)
     except TypeError as exc:
         raise ConfigurationError(
-            f"bad options for driver {driver!r}: {exc}", field="options", value=dict(options or {})
+            f"bad options for driver {driver!r}: {exc}", field="options", value=opts
         ) from exc
 
 

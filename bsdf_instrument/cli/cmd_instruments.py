@@ -22,16 +22,12 @@ def probe(role: str, spec: Any, context: Any) -> dict[str, Any]:
     """Connect, identify, read the status and close one instrument; never raises BenchError."""
     from drivers import registry
     from drivers.errors import BenchError
-    from sim.resources import resolve_visa_library
 
     row: dict[str, Any] = {"role": role, "driver": spec.driver, "address": spec.address}
-    options = dict(spec.options)
-    if "visa_library" in options:
-        options["visa_library"] = resolve_visa_library(str(options["visa_library"]))
     inst = None
     try:
         inst = registry.create(role, spec.driver, name=role, address=spec.address,
-                               options=options, context=context)
+                               options=spec.options, context=context)
         identity = inst.connect()
         status = inst.status()
         row.update(ok=True, identity=str(identity), status=status.state,
@@ -51,11 +47,11 @@ def run(args: argparse.Namespace) -> int:
     from sim.resources import bench_path, resolve_visa_library
 
     bench = load_bench(bench_path(args.bench))
-    context = DriverContext(visa_library=resolve_visa_library(bench.visa_library))
+    context = DriverContext(visa_library=bench.visa_library, visa_resolver=resolve_visa_library)
     if any(spec.driver == "sim" for spec in bench.instruments.values()):
-        from sim.twin import build_twin  # the twin behind `sim` drivers
+        from sequences.runner import build_twin  # the twin behind `sim` drivers
 
-        context.twin = build_twin(bench, seed=args.seed)
+        context.twin = build_twin(bench, args.seed, None)
         context.clock = context.twin.clock
     rows = [probe(role, spec, context) for role, spec in bench.instruments.items()]
     failed = [r for r in rows if not r["ok"]]
