@@ -1,0 +1,279 @@
+"""Dry run: every pose and stage angle of a whole sequence, checked against the safety limits.
+
+No instrument is touched. The planner runs on a NOMINAL characterisation built from the bench
+geometry (:func:`nominal_characterisation`) unless a real one is given. The poses the real run will
+command differ from these by the characterisation's deviation from nominal and by the fine-control
+corrections; the corrections are bounded by ``limits.correction`` (larger ones are refused at run
+time), so the report states that allowance and flags the margins smaller than it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from bsdf_instrument.alignment import AlphaTable, field_alpha
+from bsdf_instrument.compensation import CompensationTable
+from bsdf_instrument.geometry import BenchGeometry
+from bsdf_instrument.limits import (
+    KINDS,
+    Commands,
+    SafetyLimits,
+    Violation,
+    check_commands,
+    check_speed,
+)
+from bsdf_instrument.planning import Characterisation, plan_fields
+
+Arr = NDArray[np.float64]
+_LENGTH_KINDS = ("workspace_box", "workspace_sphere", "sample_box", "sample_floor", "keep_out")
+_UNITS = {"correction_rotation": "arcsec", "stage_beta": "deg"}
+
+
+def nominal_characterisation(geometry: BenchGeometry) -> Characterisation:
+    """The characterisation a perfect bench would give: nominal frames, the nominal tool, and an
+    α(β) table of a detector turning about the nominal axis through the nominal centre.
+
+    V_observation(β) is the nominal V_incident projected on the plane normal to the axis, turned
+    by β about the axis (β = 0 looks back along the beam, α(β) = |β| when V_incident lies in
+    that plane), tabulated at the geometry's characterisation betas.
+    """
+    axis = geometry.detector_axis_s0
+    inc = geometry.incident_s0
+    in_plane = inc - (inc @ axis) * axis
+    norm = float(np.linalg.norm(in_plane))
+    if norm < 1e-9:
+        raise ValueError("the nominal V_incident is parallel to the detector axis; the detector "
+                         "cannot turn to any α")
+    v0 = in_plane / norm
+    betas = np.asarray(geometry.characterisation_betas, float)
+    c, s = np.cos(betas)[:, None], np.sin(betas)[:, None]
+    obs = v0 * c + np.cross(axis, v0) * s  # v0 ⟂ axis, so no axial term
+    table = AlphaTable.from_vectors(betas, inc, obs)
+    return Characterisation(geometry.s0_in_tracker, geometry.s1_in_s0, geometry.tool,
+                            geometry.detector_centre_s0, axis, inc, table)
+
+
+@dataclass(frozen=True)
+class PhaseSummary:
+    """Counts for one phase: fields given, commands planned, violations (total and per kind),
+    the β range (deg) and the smallest keep-out clearance (m, None if not checked)."""
+
+    name: str
+    n_fields: int
+    n_planned: int
+    n_violations: int
+    by_kind: dict[str, int]
+    beta_min_deg: float | None
+    beta_max_deg: float | None
+    min_clearance_m: float | None
+
+    def to_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True)
+class DryRunReport:
+    """Everything a dry run found. ``ok`` when there is no violation."""
+
+    phases: tuple[PhaseSummary, ...]
+    violations: tuple[Violation, ...]
+    margins: dict[str, float]
+    min_clearance_m: float | None
+    correction_allowance_m: float
+    unchecked: tuple[str, ...]
+    nominal: bool
+    notes: tuple[str, ...] = field(default=())
+
+    @property
+    def ok(self) -> bool:
+        return not self.violations
+
+    def text(self, max_violations: int = 50) -> str:
+        """Human-readable report (one line per phase, per margin and per violation)."""
+        lines = [f"dry run ({'nominal' if self.nominal else 'measured'} characterisation): "
+                 + ("OK, no limit violation" if self.ok
+                    else f"{len(self.violations)} limit violation(s) — nothing may move")]
+        for p in self.phases:
+            beta = ("" if p.beta_min_deg is None
+                    else f", β {p.beta_min_deg:.3g}..{p.beta_max_deg:.3g} deg")
+            clr = "" if p.min_clearance_m is None else f", min clearance {p.min_clearance_m:.4g} m"
+            kinds = ", ".join(f"{k} {n}" for k, n in p.by_kind.items())
+            lines.append(f"  {p.name}: {p.n_fields} field(s), {p.n_planned} planned, "
+                         f"{p.n_violations} violation(s){' (' + kinds + ')' if kinds else ''}"
+                         f"{beta}{clr}")
+        if self.margins:
+            lines.append(f"smallest margins (correction allowance {self.correction_allowance_m:.3g}"
+                         " m; '!' = a length margin below it):")
+            for k, m in self.margins.items():
+                unit = _UNITS.get(k, "m")
+                flag = " !" if k in _LENGTH_KINDS and 0 <= m < self.correction_allowance_m else ""
+                lines.append(f"  {k}: {m:.4g} {unit}{flag}")
+        if self.unchecked:
+            lines.append("not configured, not checked: " + ", ".join(self.unchecked))
+        lines.extend(f"note: {n}" for n in self.notes)
+        for v in self.violations[:max_violations]:
+            lines.append(f"  VIOLATION [{v.kind}] {v.message}")
+        if len(self.violations) > max_violations:
+            lines.append(f"  ... and {len(self.violations) - max_violations} more (see --json)")
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe form (``--json``); infinities become None."""
+        def fin(x: float | None) -> float | None:
+            return None if x is None or not math.isfinite(x) else x
+
+        return {
+            "ok": self.ok,
+            "nominal": self.nominal,
+            "phases": [p.to_dict() for p in self.phases],
+            "violations": [v.to_dict() for v in self.violations],
+            "margins": {k: fin(v) for k, v in self.margins.items()},
+            "min_clearance_m": fin(self.min_clearance_m),
+            "correction_allowance_m": self.correction_allowance_m,
+            "unchecked": list(self.unchecked),
+            "notes": list(self.notes),
+        }
+
+
+def _planned_phase(char: Characterisation, name: str, fields: Arr,
+                   compensation: CompensationTable | None
+                   ) -> tuple[Commands | None, list[Violation]]:
+    """Plan a phase's fields; fields that cannot be planned become violations."""
+    f = np.asarray(fields, float).reshape(-1, 4)
+    bad: list[Violation] = []
+    finite = np.all(np.isfinite(f), axis=1)
+    for i in np.flatnonzero(~finite):
+        bad.append(Violation("non_finite", f"{name} field {i}: the field angles are not finite",
+                             math.nan, math.nan, "rad", int(i), None, name))
+    alpha = np.where(finite, field_alpha(*np.where(finite[:, None], f, 0.0).T), np.nan)
+    table = char.alpha_table
+    lo, hi = float(table.alpha.min()), float(table.alpha.max())
+    inside = finite & (alpha >= lo) & (alpha <= hi)
+    for i in np.flatnonzero(finite & ~inside):
+        deg = tuple(round(math.degrees(a), 4) for a in f[i])
+        bad.append(Violation(
+            "alpha_range",
+            f"{name} field {i} (θi, φi, θs, φs) = ({deg[0]:g}, {deg[1]:g}, {deg[2]:g}, "
+            f"{deg[3]:g}) deg: α = {math.degrees(alpha[i]):.4g} deg is outside the characterised "
+            f"range [{math.degrees(lo):.4g}, {math.degrees(hi):.4g}] deg; the planner refuses it",
+            math.degrees(alpha[i]), math.degrees(hi if alpha[i] > hi else lo), "deg", int(i), deg,
+            name))
+    idx = np.flatnonzero(inside)
+    if not idx.size:
+        return None, bad
+    try:
+        plan = plan_fields(char, f[idx], compensation)
+    except ValueError as exc:  # a table the planner cannot invert (not monotonic): say so once
+        bad.append(Violation("alpha_range", f"{name}: the planner refused the phase: {exc}",
+                             math.nan, math.nan, "", None, None, name))
+        return None, bad
+    return Commands.from_plan(plan, index=idx, phase=name), bad
+
+
+def _home_commands(geometry: BenchGeometry, char: Characterisation, name: str) -> Commands:
+    """The characterisation phase: robot at home, the stage through the characterisation betas."""
+    betas = np.asarray(geometry.characterisation_betas, float)
+    k = len(betas)
+    s3 = char.s1_in_s0.compose(geometry.home).compose(char.tool)
+    rep = lambda a: np.broadcast_to(a, (k, *np.shape(a))).copy()  # noqa: E731
+    return Commands(betas, rep(geometry.home.rotation), rep(geometry.home.origin),
+                    rep(s3.rotation), rep(s3.origin), rep(np.eye(3)), np.zeros((k, 3)),
+                    np.arange(k), None, (name,) * k)
+
+
+def _concat(cmds: Sequence[Commands]) -> Commands:
+    cat = lambda name: np.concatenate([getattr(c, name) for c in cmds])  # noqa: E731
+    fields = np.concatenate([np.full((len(c.beta), 4), np.nan) if c.fields is None else c.fields
+                             for c in cmds])
+    phase = tuple(p for c in cmds for p in (c.phase or ("",) * len(c.beta)))
+    return Commands(cat("beta"), cat("flange_R_s1"), cat("flange_t_s1"), cat("s3_R"),
+                    cat("s3_o"), cat("r_corr"), cat("t_corr"), cat("index").astype(np.int64),
+                    fields, phase)
+
+
+def dry_run(
+    bench_geometry: BenchGeometry,
+    limits: SafetyLimits,
+    phases: Sequence[tuple[str, ArrayLike | None]],
+    characterisation: Characterisation | None = None,
+    *,
+    compensation: CompensationTable | None = None,
+    beta_start: float | None = None,
+    speed_m_s: float | None = None,
+    acceleration_m_s2: float | None = None,
+) -> DryRunReport:
+    """Check a whole sequence before anything moves.
+
+    ``phases``: (name, fields (N, 4) rad) in run order; fields ``None`` for a phase without fields
+    — a name starting with ``characteris`` then means the robot at home while the stage visits the
+    geometry's characterisation betas, any other such phase is counted and not checked. Commands
+    are checked in the given order, the stage starting at ``beta_start`` (default: the first β).
+    ``speed_m_s``/``acceleration_m_s2``: the tool speed the run will request, if known.
+    """
+    nominal = characterisation is None
+    char = characterisation or nominal_characterisation(bench_geometry)
+    chunks: list[Commands] = []
+    early: list[Violation] = []
+    counts: list[tuple[str, int]] = []
+    for name, fields in phases:
+        if fields is None:
+            if name.startswith("characteris"):
+                chunks.append(_home_commands(bench_geometry, char, name))
+            counts.append((name, 0))
+            continue
+        f = np.asarray(fields, float).reshape(-1, 4)
+        counts.append((name, len(f)))
+        cmds, bad = _planned_phase(char, name, f, compensation)
+        early += bad
+        if cmds is not None:
+            chunks.append(cmds)
+    result = None
+    if chunks:
+        result = check_commands(limits, char, _concat(chunks), beta_start=beta_start)
+    found = early + (list(result.violations) if result else [])
+    if speed_m_s is not None or acceleration_m_s2 is not None:
+        found += check_speed(limits, speed_m_s, acceleration_m_s2)
+    order = {k: j for j, k in enumerate(KINDS)}
+    found.sort(key=lambda v: (order.get(v.kind, 99), v.phase or "", v.index or 0))
+    summaries = _summaries(counts, chunks, found, result, limits)
+    clearance = None
+    if limits.keep_out is not None and result is not None:
+        clearance = float(result.clearance_m.min(initial=math.inf))
+    lever = float(np.linalg.norm(char.tool.origin))
+    notes = ["poses are planned without corrections; a real command differs by the "
+             "characterisation's deviation from nominal and by at most the correction bound "
+             f"({limits.correction_allowance_m(lever):.3g} m at the flange)"]
+    if nominal:
+        notes.append("nominal characterisation: re-run with the measured one after characterise")
+    return DryRunReport(tuple(summaries), tuple(found), dict(result.margins) if result else {},
+                        clearance, limits.correction_allowance_m(lever),
+                        tuple(limits.unchecked()), nominal, tuple(notes))
+
+
+def _summaries(counts: list[tuple[str, int]], chunks: list[Commands], found: list[Violation],
+               result: Any, limits: SafetyLimits) -> list[PhaseSummary]:
+    out = []
+    all_cmds = _concat(chunks) if chunks else None
+    for name, n in counts:
+        mine = [v for v in found if v.phase == name]
+        by_kind: dict[str, int] = {}
+        for v in mine:
+            by_kind[v.kind] = by_kind.get(v.kind, 0) + 1
+        bmin = bmax = clr = None
+        planned = 0
+        if all_cmds is not None and all_cmds.phase is not None:
+            sel = np.array([p == name for p in all_cmds.phase], bool)
+            planned = int(sel.sum())
+            if planned:
+                b = np.degrees(all_cmds.beta[sel])
+                bmin, bmax = float(b.min()), float(b.max())
+                if limits.keep_out is not None and result is not None:
+                    clr = float(result.clearance_m[sel].min())
+        out.append(PhaseSummary(name, n, planned, len(mine), by_kind, bmin, bmax, clr))
+    return out

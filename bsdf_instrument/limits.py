@@ -1,0 +1,842 @@
+"""Safety limits, checked on every commanded pose and stage angle before anything moves.
+
+The limits come from the bench file's ``limits:`` mapping (file units: m, deg, arcsec, m/s, m/s²;
+SI inside) and cover, each optional:
+
+* robot workspace — the flange origin (S2) in S1 inside an axis-aligned box and/or a sphere;
+* sample envelope — the sample, a disc or rectangle in the XY plane of S3 centred on its origin,
+  must stay inside a box in S0 and above a floor (S0 z, +Z up as the nominal detector axis);
+* tool speed and acceleration — a requested value above the maximum is REFUSED (a violation), not
+  clamped: a clamp would silently change the move timing and hide a wrong sequence or bench file;
+* fine-control corrections — a correction larger than the bound (rotation angle, translation) means
+  a tracker or frame error: fault, do not move;
+* stage soft limits on β;
+* keep-out between the detector arm and the sample/robot while the stage turns (see
+  :func:`sweep_clearance` and docs/safety.md for the geometry).
+
+Every ``check_*`` returns a list of :class:`Violation` (empty = allowed) and never raises on bad
+numbers (a non-finite value is itself a violation); :func:`raise_if` turns them into a
+:class:`drivers.errors.LimitViolation`. Pure computation, no I/O.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from bsdf_instrument.planning import Characterisation, FieldPlan
+from drivers.errors import ConfigurationError, LimitViolation
+
+Arr = NDArray[np.float64]
+ARCSEC = math.pi / (180.0 * 3600.0)
+
+KINDS: tuple[str, ...] = (
+    "workspace_box", "workspace_sphere", "sample_box", "sample_floor", "speed", "acceleration",
+    "correction_rotation", "correction_translation", "stage_beta", "keep_out", "non_finite",
+    "alpha_range",
+)
+"""Every violation kind, in report order."""
+
+
+# --- values --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Box:
+    """Axis-aligned box ``lo <= p <= hi`` (m), in the frame its owner names."""
+
+    lo: tuple[float, float, float]
+    hi: tuple[float, float, float]
+
+    def margin(self, points: Arr) -> tuple[Arr, Arr]:
+        """Signed distance inside (m, >= 0 inside) and the axis (0..2) of the closest face."""
+        p = np.asarray(points, float)
+        per_axis = np.minimum(p - np.asarray(self.lo), np.asarray(self.hi) - p)
+        return per_axis.min(axis=-1), per_axis.argmin(axis=-1)
+
+
+@dataclass(frozen=True)
+class Sphere:
+    """Ball of ``radius`` (m) about ``centre``, in the frame its owner names."""
+
+    centre: tuple[float, float, float]
+    radius: float
+
+    def margin(self, points: Arr) -> Arr:
+        return self.radius - np.linalg.norm(np.asarray(points, float) - self.centre, axis=-1)
+
+
+@dataclass(frozen=True)
+class SampleEnvelope:
+    """The sample as a flat ``disc`` (size = (diameter, diameter)) or ``rectangle`` (size along S3
+    X, Y) centred on the S3 origin in its XY plane, and where it may go in S0."""
+
+    shape: str
+    size: tuple[float, float]
+    box_s0: Box | None = None
+    floor_z_s0: float | None = None
+
+    def half_extent_s0(self, s3_rotation: Arr) -> Arr:
+        """Half-extent (..., 3) of the sample along the S0 axes for S3 rotations (..., 3, 3).
+
+        Exact: a rectangle's extreme points are corners; a disc of radius a with unit normal n
+        reaches a·sqrt(1 − n_k²) along axis k.
+        """
+        R = np.asarray(s3_rotation, float)
+        if self.shape == "disc":
+            n = R[..., :, 2]
+            return 0.5 * self.size[0] * np.sqrt(np.clip(1.0 - n * n, 0.0, 1.0))
+        return 0.5 * (np.abs(R[..., :, 0]) * self.size[0] + np.abs(R[..., :, 1]) * self.size[1])
+
+    def local_points(self, rings: int = 3, per_ring: int = 24) -> Arr:
+        """Points covering the sample (S3 coordinates, z = 0) for the keep-out distance.
+
+        Spacing at most ~size/(2·rings) radially and π·size/per_ring along the rim.
+        """
+        if self.shape == "disc":
+            a = 0.5 * self.size[0]
+            ang = np.linspace(0.0, 2 * np.pi, per_ring, endpoint=False)
+            pts = [np.zeros((1, 3))]
+            for k in range(1, rings + 1):
+                r = a * k / rings
+                pts.append(np.stack([r * np.cos(ang), r * np.sin(ang), np.zeros_like(ang)], -1))
+            return np.concatenate(pts)
+        n = 2 * rings + 1
+        u = np.linspace(-0.5, 0.5, n)
+        x, y = np.meshgrid(u * self.size[0], u * self.size[1])
+        return np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], -1)
+
+
+@dataclass(frozen=True)
+class KeepOut:
+    """The detector arm: a segment along V_observation(β) from ``arm_inner_radius_m`` to
+    ``arm_outer_radius_m`` from the rotation centre, shifted by ``arm_axial_offset_m`` along the
+    detector axis, with a clearance radius ``clearance_m`` around it. The robot is the tool segment
+    from the S3 origin to the flange origin, thickened by ``tool_radius_m`` (the sample holder),
+    ending in a ball of ``flange_radius_m`` at the flange (make it cover the wrist)."""
+
+    arm_inner_radius_m: float
+    arm_outer_radius_m: float
+    clearance_m: float
+    arm_axial_offset_m: float = 0.0
+    flange_radius_m: float = 0.0
+    tool_radius_m: float = 0.0
+
+
+@dataclass(frozen=True)
+class SafetyLimits:
+    """Every configured limit (SI). ``None`` = not configured, not checked (see :meth:`unchecked`).
+    """
+
+    workspace_box_s1: Box | None = None
+    workspace_sphere_s1: Sphere | None = None
+    sample: SampleEnvelope | None = None
+    max_tool_speed_m_s: float | None = None
+    max_tool_acceleration_m_s2: float | None = None
+    max_correction_rotation_rad: float | None = None
+    max_correction_translation_m: float | None = None
+    beta_min_rad: float | None = None
+    beta_max_rad: float | None = None
+    keep_out: KeepOut | None = None
+
+    def unchecked(self) -> list[str]:
+        """Names of the limits that are not configured (so a dry run cannot vouch for them)."""
+        out = []
+        if self.workspace_box_s1 is None and self.workspace_sphere_s1 is None:
+            out.append("workspace")
+        if self.sample is None or (self.sample.box_s0 is None and self.sample.floor_z_s0 is None):
+            out.append("sample envelope")
+        if self.max_tool_speed_m_s is None:
+            out.append("speed.max_tool_speed_m_s")
+        if self.max_tool_acceleration_m_s2 is None:
+            out.append("speed.max_tool_acceleration_m_s2")
+        if self.max_correction_rotation_rad is None:
+            out.append("correction.max_rotation_arcsec")
+        if self.max_correction_translation_m is None:
+            out.append("correction.max_translation_m")
+        if self.beta_min_rad is None and self.beta_max_rad is None:
+            out.append("stage")
+        if self.keep_out is None:
+            out.append("keep_out")
+        return out
+
+    def correction_allowance_m(self, lever_m: float) -> float:
+        """How far a point ``lever_m`` from the S3 origin may move because of an allowed
+        correction (translation bound + rotation bound × lever); 0 if the bounds are unset."""
+        return (self.max_correction_translation_m or 0.0) + (
+            (self.max_correction_rotation_rad or 0.0) * lever_m)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any] | None, file: str | None = None) -> SafetyLimits:
+        """Build from the bench file's ``limits:`` mapping (file units); see docs/safety.md."""
+        return _parse(d or {}, file)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The file form (file units), so ``from_dict(to_dict())`` round-trips."""
+        out: dict[str, Any] = {}
+        ws: dict[str, Any] = {}
+        if self.workspace_box_s1 is not None:
+            ws["box_s1_m"] = {"min": list(self.workspace_box_s1.lo),
+                              "max": list(self.workspace_box_s1.hi)}
+        if self.workspace_sphere_s1 is not None:
+            ws["sphere_s1_m"] = {"centre": list(self.workspace_sphere_s1.centre),
+                                 "radius": self.workspace_sphere_s1.radius}
+        if ws:
+            out["workspace"] = ws
+        if self.sample is not None:
+            s: dict[str, Any] = {"shape": self.sample.shape}
+            if self.sample.shape == "disc":
+                s["diameter_m"] = self.sample.size[0]
+            else:
+                s["size_m"] = list(self.sample.size)
+            if self.sample.box_s0 is not None:
+                s["box_s0_m"] = {"min": list(self.sample.box_s0.lo),
+                                 "max": list(self.sample.box_s0.hi)}
+            if self.sample.floor_z_s0 is not None:
+                s["floor_z_s0_m"] = self.sample.floor_z_s0
+            out["sample"] = s
+        sp = {k: v for k, v in (("max_tool_speed_m_s", self.max_tool_speed_m_s),
+                                ("max_tool_acceleration_m_s2", self.max_tool_acceleration_m_s2))
+              if v is not None}
+        if sp:
+            out["speed"] = sp
+        co: dict[str, Any] = {}
+        if self.max_correction_rotation_rad is not None:
+            co["max_rotation_arcsec"] = self.max_correction_rotation_rad / ARCSEC
+        if self.max_correction_translation_m is not None:
+            co["max_translation_m"] = self.max_correction_translation_m
+        if co:
+            out["correction"] = co
+        st: dict[str, Any] = {}
+        if self.beta_min_rad is not None:
+            st["beta_min_deg"] = math.degrees(self.beta_min_rad)
+        if self.beta_max_rad is not None:
+            st["beta_max_deg"] = math.degrees(self.beta_max_rad)
+        if st:
+            out["stage"] = st
+        if self.keep_out is not None:
+            k = self.keep_out
+            out["keep_out"] = {"arm_inner_radius_m": k.arm_inner_radius_m,
+                               "arm_outer_radius_m": k.arm_outer_radius_m,
+                               "clearance_m": k.clearance_m,
+                               "arm_axial_offset_m": k.arm_axial_offset_m,
+                               "flange_radius_m": k.flange_radius_m,
+                               "tool_radius_m": k.tool_radius_m}
+        return out
+
+
+# --- parsing -------------------------------------------------------------------------------------
+_SCHEMA: dict[str, tuple[str, ...]] = {
+    "": ("workspace", "sample", "speed", "correction", "stage", "keep_out"),
+    "workspace": ("box_s1_m", "sphere_s1_m"),
+    "sample": ("shape", "diameter_m", "size_m", "box_s0_m", "floor_z_s0_m"),
+    "speed": ("max_tool_speed_m_s", "max_tool_acceleration_m_s2"),
+    "correction": ("max_rotation_arcsec", "max_translation_m"),
+    "stage": ("beta_min_deg", "beta_max_deg"),
+    "keep_out": ("arm_inner_radius_m", "arm_outer_radius_m", "clearance_m", "arm_axial_offset_m",
+                 "flange_radius_m", "tool_radius_m"),
+}
+
+
+class _Reader:
+    def __init__(self, file: str | None) -> None:
+        self.file = file
+
+    def fail(self, field: str, value: object, message: str, hint: str | None = None) -> None:
+        raise ConfigurationError(message, file=self.file, field=field, value=value,
+                                 hint=hint or "see bsdf_instrument/docs/safety.md")
+
+    def section(self, d: Any, name: str) -> Mapping[str, Any]:
+        path = f"limits.{name}" if name else "limits"
+        if not isinstance(d, Mapping):
+            self.fail(path, d, f"expected a mapping, got {d!r}")
+        known = _SCHEMA[name]
+        for key in d:
+            if key not in known:
+                close = difflib.get_close_matches(str(key), known, n=1)
+                hint = f"did you mean {close[0]!r}?" if close else f"known keys: {', '.join(known)}"
+                self.fail(f"{path}.{key}", d[key], "unknown key", hint)
+        return d
+
+    def num(self, d: Mapping[str, Any], key: str, path: str, *, positive: bool = False,
+            required: bool = False) -> float | None:
+        if key not in d or d[key] is None:
+            if required:
+                self.fail(f"{path}.{key}", None, "is required")
+            return None
+        v = d[key]
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            self.fail(f"{path}.{key}", v, f"expected a finite number, got {v!r}")
+        if positive and v <= 0:
+            self.fail(f"{path}.{key}", v, f"must be > 0, got {v!r}")
+        return float(v)
+
+    def vec(self, v: Any, field: str, n: int = 3) -> tuple[float, ...]:
+        ok = isinstance(v, Sequence) and not isinstance(v, str) and len(v) == n and all(
+            not isinstance(x, bool) and isinstance(x, int | float) and math.isfinite(x) for x in v)
+        if not ok:
+            self.fail(field, v, f"expected {n} finite numbers, got {v!r}")
+        return tuple(float(x) for x in v)
+
+    def box(self, v: Any, field: str) -> Box:
+        if not isinstance(v, Mapping) or set(v) != {"min", "max"}:
+            self.fail(field, v, "expected {min: [x, y, z], max: [x, y, z]}")
+        lo, hi = self.vec(v["min"], f"{field}.min"), self.vec(v["max"], f"{field}.max")
+        if not all(a < b for a, b in zip(lo, hi, strict=True)):
+            self.fail(field, v, f"min must be below max on every axis, got min {list(lo)} "
+                                f"max {list(hi)}")
+        return Box(lo, hi)  # type: ignore[arg-type]
+
+
+def _parse(d: Mapping[str, Any], file: str | None) -> SafetyLimits:
+    r = _Reader(file)
+    top = r.section(d, "")
+    kw: dict[str, Any] = {}
+    if "workspace" in top:
+        ws = r.section(top["workspace"], "workspace")
+        if "box_s1_m" in ws:
+            kw["workspace_box_s1"] = r.box(ws["box_s1_m"], "limits.workspace.box_s1_m")
+        if "sphere_s1_m" in ws:
+            f = "limits.workspace.sphere_s1_m"
+            sph = ws["sphere_s1_m"]
+            if not isinstance(sph, Mapping) or set(sph) != {"centre", "radius"}:
+                r.fail(f, sph, "expected {centre: [x, y, z], radius: r}")
+            radius = r.num(sph, "radius", f, positive=True, required=True)
+            kw["workspace_sphere_s1"] = Sphere(r.vec(sph["centre"], f"{f}.centre"),  # type: ignore[arg-type]
+                                               radius)  # type: ignore[arg-type]
+    if "sample" in top:
+        s = r.section(top["sample"], "sample")
+        shape = s.get("shape", "disc")
+        if shape not in ("disc", "rectangle"):
+            r.fail("limits.sample.shape", shape, "expected 'disc' or 'rectangle'")
+        if shape == "disc":
+            if "size_m" in s:
+                r.fail("limits.sample.size_m", s["size_m"], "a disc takes diameter_m, not size_m")
+            dia = r.num(s, "diameter_m", "limits.sample", positive=True, required=True)
+            size = (dia, dia)
+        else:
+            if "diameter_m" in s:
+                r.fail("limits.sample.diameter_m", s["diameter_m"],
+                       "a rectangle takes size_m: [x, y], not diameter_m")
+            if "size_m" not in s:
+                r.fail("limits.sample.size_m", None, "is required for a rectangle")
+            size = r.vec(s["size_m"], "limits.sample.size_m", 2)
+            if min(size) <= 0:
+                r.fail("limits.sample.size_m", s["size_m"], "sides must be > 0")
+        box = r.box(s["box_s0_m"], "limits.sample.box_s0_m") if "box_s0_m" in s else None
+        kw["sample"] = SampleEnvelope(shape, size, box,  # type: ignore[arg-type]
+                                      r.num(s, "floor_z_s0_m", "limits.sample"))
+    if "speed" in top:
+        sp = r.section(top["speed"], "speed")
+        kw["max_tool_speed_m_s"] = r.num(sp, "max_tool_speed_m_s", "limits.speed", positive=True)
+        kw["max_tool_acceleration_m_s2"] = r.num(sp, "max_tool_acceleration_m_s2", "limits.speed",
+                                                 positive=True)
+    if "correction" in top:
+        co = r.section(top["correction"], "correction")
+        rot = r.num(co, "max_rotation_arcsec", "limits.correction", positive=True)
+        kw["max_correction_rotation_rad"] = None if rot is None else rot * ARCSEC
+        kw["max_correction_translation_m"] = r.num(co, "max_translation_m", "limits.correction",
+                                                   positive=True)
+    if "stage" in top:
+        st = r.section(top["stage"], "stage")
+        lo = r.num(st, "beta_min_deg", "limits.stage")
+        hi = r.num(st, "beta_max_deg", "limits.stage")
+        if lo is not None and hi is not None and not lo < hi:
+            r.fail("limits.stage", dict(st), f"beta_min_deg ({lo}) must be below beta_max_deg "
+                                             f"({hi})")
+        for name, v in (("beta_min_deg", lo), ("beta_max_deg", hi)):
+            if v is not None and abs(v) > 360:
+                r.fail(f"limits.stage.{name}", v, "must be within ±360 deg")
+        kw["beta_min_rad"] = None if lo is None else math.radians(lo)
+        kw["beta_max_rad"] = None if hi is None else math.radians(hi)
+    if "keep_out" in top:
+        k = r.section(top["keep_out"], "keep_out")
+        p = "limits.keep_out"
+        inner = r.num(k, "arm_inner_radius_m", p, required=True)
+        outer = r.num(k, "arm_outer_radius_m", p, positive=True, required=True)
+        assert inner is not None and outer is not None
+        if not 0 <= inner < outer:
+            r.fail(f"{p}.arm_inner_radius_m", inner,
+                   f"must be >= 0 and below arm_outer_radius_m ({outer})")
+        clearance = r.num(k, "clearance_m", p, positive=True, required=True)
+        radii = {}
+        for name in ("flange_radius_m", "tool_radius_m"):
+            radii[name] = r.num(k, name, p) or 0.0
+            if radii[name] < 0:
+                r.fail(f"{p}.{name}", radii[name], "must be >= 0")
+        kw["keep_out"] = KeepOut(inner, outer, clearance,  # type: ignore[arg-type]
+                                 r.num(k, "arm_axial_offset_m", p) or 0.0, **radii)
+    return SafetyLimits(**kw)
+
+
+# --- violations ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Violation:
+    """One refused command: what (``kind``), for which field, the value against the limit."""
+
+    kind: str
+    message: str
+    value: float
+    limit: float
+    unit: str
+    index: int | None = None
+    field_deg: tuple[float, float, float, float] | None = None
+    phase: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe (non-finite numbers become None)."""
+        def fin(x: float) -> float | None:
+            return x if math.isfinite(x) else None
+
+        return {"kind": self.kind, "message": self.message, "value": fin(self.value),
+                "limit": fin(self.limit), "unit": self.unit, "index": self.index,
+                "field_deg": None if self.field_deg is None else list(self.field_deg),
+                "phase": self.phase}
+
+
+def raise_if(violations: Sequence[Violation]) -> None:
+    """Raise :class:`LimitViolation` with the first message and the count; nothing if empty."""
+    if violations:
+        n = len(violations)
+        raise LimitViolation(
+            f"{violations[0].message} ({n} limit violation{'s' if n > 1 else ''} in all); "
+            "nothing was moved",
+            hint="run the sequence with --dry-run to list every violation, then fix the sequence "
+                 "or the bench file's limits",
+        )
+
+
+@dataclass(frozen=True)
+class _Where:
+    """Labels of N commands: field indices, field angles (rad) and phase name(s)."""
+
+    index: NDArray[np.int64] | None
+    fields: Arr | None
+    phase: str | Sequence[str] | None
+
+    @classmethod
+    def of(cls, n: int, index: ArrayLike | None, fields: ArrayLike | None,
+           phase: str | Sequence[str] | None) -> _Where:
+        idx = None if index is None else np.broadcast_to(np.asarray(index, np.int64), (n,))
+        f = None if fields is None else np.broadcast_to(np.asarray(fields, float), (n, 4))
+        return cls(idx, f, phase)
+
+    def label(self, j: int) -> tuple[str, dict[str, Any]]:
+        kw: dict[str, Any] = {}
+        parts = []
+        phase = self.phase if isinstance(self.phase, str) or self.phase is None else self.phase[j]
+        if phase is not None:
+            kw["phase"] = phase
+            parts.append(f"{phase} ")
+        if self.index is not None:
+            kw["index"] = int(self.index[j])
+            parts.append(f"field {int(self.index[j])} ")
+        if self.fields is not None and np.all(np.isfinite(self.fields[j])):
+            deg = tuple(round(math.degrees(float(a)), 4) for a in self.fields[j])
+            kw["field_deg"] = deg
+            parts.append("(θi, φi, θs, φs) = ({:g}, {:g}, {:g}, {:g}) deg ".format(*deg))
+        text = "".join(parts).strip() or "command"
+        if self.index is not None and (self.fields is None or not np.all(
+                np.isfinite(self.fields[j]))):
+            text = text.replace("field ", "step ")
+        return text, kw
+
+
+def _emit(where: _Where, kind: str, bad: Arr, value: Arr, limit: float | Arr, unit: str,
+          what: str, extra: Callable[[int], str] | None = None) -> list[Violation]:
+    """One Violation per flagged command; ``what`` is formatted with value/limit/unit and
+    ``extra(row)`` is appended to the message."""
+    out = []
+    lim = np.broadcast_to(np.asarray(limit, float), np.shape(bad))
+    for j in np.flatnonzero(bad):
+        text, kw = where.label(int(j))
+        v, li = float(value[j]), float(lim[j])
+        msg = f"{text}: {what.format(value=v, limit=li, unit=unit)}"
+        if extra is not None:
+            msg += extra(int(j))
+        out.append(Violation(kind, msg, v, li, unit, **kw))
+    return out
+
+
+def _finite_rows(*arrays: Arr) -> Arr:
+    ok = np.ones(np.shape(arrays[0])[0], bool)
+    for a in arrays:
+        ok &= np.all(np.isfinite(np.asarray(a, float).reshape(len(ok), -1)), axis=1)
+    return ok
+
+
+# --- single checks (vectorised over a leading axis) -----------------------------------------------
+def check_pose(limits: SafetyLimits, flange_R: ArrayLike, flange_t: ArrayLike, s3_R: ArrayLike,
+               s3_o: ArrayLike, *, field: ArrayLike | None = None,
+               index: ArrayLike | None = None, phase: str | None = None) -> list[Violation]:
+    """Workspace (flange origin in S1) and sample envelope (S3 placement in S0) of one pose or a
+    stack of N poses. ``field`` (4,) or (N, 4) rad and ``index`` label the messages. A non-finite
+    pose is a violation. ``flange_R`` is checked for finiteness only (no orientation limits)."""
+    fR = np.asarray(flange_R, float).reshape(-1, 3, 3)
+    ft = np.asarray(flange_t, float).reshape(-1, 3)
+    R3 = np.asarray(s3_R, float).reshape(-1, 3, 3)
+    o3 = np.asarray(s3_o, float).reshape(-1, 3)
+    where = _Where.of(len(ft), index, field, phase)
+    return _pose_checks(limits, fR, ft, R3, o3, where)[0]
+
+
+def _pose_checks(limits: SafetyLimits, fR: Arr, ft: Arr, R3: Arr, o3: Arr, where: _Where
+                 ) -> tuple[list[Violation], dict[str, float]]:
+    ok = _finite_rows(fR, ft, R3, o3)
+    out = _emit(where, "non_finite", ~ok, np.full(len(ok), np.nan), np.nan, "",
+                "the pose is not finite (planning produced NaN/inf); refused")
+    margins: dict[str, float] = {}
+    ft = np.where(ok[:, None], ft, 0.0)
+    R3 = np.where(ok[:, None, None], R3, np.eye(3))
+    o3 = np.where(ok[:, None], o3, 0.0)
+    if limits.workspace_box_s1 is not None:
+        m, ax = limits.workspace_box_s1.margin(ft)
+        m = np.where(ok, m, np.inf)
+        margins["workspace_box"] = float(m.min(initial=np.inf))
+        value, face = _box_face(limits.workspace_box_s1, ft, ft, ax)
+        out += _emit(where, "workspace_box", m < 0, value, face, "m",
+                     "flange origin outside the workspace box in S1", _axis_text(ax, value, face))
+    if limits.workspace_sphere_s1 is not None:
+        sph = limits.workspace_sphere_s1
+        m = np.where(ok, sph.margin(ft), np.inf)
+        margins["workspace_sphere"] = float(m.min(initial=np.inf))
+        out += _emit(where, "workspace_sphere", m < 0, sph.radius - m, sph.radius, "m",
+                     "flange origin {value:.4g} m from the workspace sphere centre in S1, beyond "
+                     "its radius {limit:.4g} m")
+    env = limits.sample
+    if env is not None and (env.box_s0 is not None or env.floor_z_s0 is not None):
+        half = env.half_extent_s0(R3)
+        if env.box_s0 is not None:
+            low, high = o3 - half, o3 + half
+            per = np.minimum(low - np.asarray(env.box_s0.lo), np.asarray(env.box_s0.hi) - high)
+            m = np.where(ok, per.min(-1), np.inf)
+            ax = per.argmin(-1)
+            margins["sample_box"] = float(m.min(initial=np.inf))
+            value, face = _box_face(env.box_s0, low, high, ax)
+            out += _emit(where, "sample_box", m < 0, value, face, "m",
+                         "the sample leaves its box in S0", _axis_text(ax, value, face))
+        if env.floor_z_s0 is not None:
+            lowest = o3[:, 2] - half[:, 2]
+            m = np.where(ok, lowest - env.floor_z_s0, np.inf)
+            margins["sample_floor"] = float(m.min(initial=np.inf))
+            out += _emit(where, "sample_floor", m < 0, lowest, env.floor_z_s0, "m",
+                         "the sample's lowest point z = {value:.4g} m in S0 is below the floor "
+                         "z = {limit:.4g} m")
+    return out, margins
+
+
+def _box_face(box: Box, low: Arr, high: Arr, ax: NDArray[np.int64]) -> tuple[Arr, Arr]:
+    """The offending extreme coordinate and the face it crosses, on each row's worst axis."""
+    rows = np.arange(len(ax))
+    lo, hi = np.asarray(box.lo)[ax], np.asarray(box.hi)[ax]
+    below = low[rows, ax] - lo < hi - high[rows, ax]
+    return np.where(below, low[rows, ax], high[rows, ax]), np.where(below, lo, hi)
+
+
+def _axis_text(ax: NDArray[np.int64], value: Arr, face: Arr) -> Callable[[int], str]:
+    def text(j: int) -> str:
+        rel = "<" if value[j] < face[j] else ">"
+        return f": {'xyz'[int(ax[j])]} = {value[j]:.4g} m {rel} {face[j]:.4g} m"
+    return text
+
+
+def check_correction(limits: SafetyLimits, r_corr: ArrayLike, t_corr: ArrayLike, *,
+                     field: ArrayLike | None = None, index: ArrayLike | None = None,
+                     phase: str | None = None) -> list[Violation]:
+    """A fine-control correction (R_corr (…,3,3), T_corr (…,3) m) larger than the bound means a
+    tracker or frame error: a violation (fault, do not move). Non-finite is a violation too."""
+    R = np.asarray(r_corr, float).reshape(-1, 3, 3)
+    t = np.asarray(t_corr, float).reshape(-1, 3)
+    where = _Where.of(len(t), index, field, phase)
+    return _correction_checks(limits, R, t, where)[0]
+
+
+def rotation_angle(R: ArrayLike) -> Arr:
+    """Rotation angle (rad, 0..π) of matrices (…,3,3), robust at 0 and π (atan2 form)."""
+    m = np.asarray(R, float)
+    axis = np.stack([m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0],
+                     m[..., 1, 0] - m[..., 0, 1]], -1)
+    return np.arctan2(0.5 * np.linalg.norm(axis, axis=-1),
+                      0.5 * (np.trace(m, axis1=-2, axis2=-1) - 1.0))
+
+
+def _correction_checks(limits: SafetyLimits, R: Arr, t: Arr, where: _Where
+                       ) -> tuple[list[Violation], dict[str, float]]:
+    ok = _finite_rows(R, t)
+    out = _emit(where, "non_finite", ~ok, np.full(len(ok), np.nan), np.nan, "",
+                "the fine-control correction is not finite (tracker or frame error); fault")
+    margins: dict[str, float] = {}
+    R = np.where(ok[:, None, None], R, np.eye(3))
+    t = np.where(ok[:, None], t, 0.0)
+    if limits.max_correction_rotation_rad is not None:
+        ang = rotation_angle(R)
+        lim = limits.max_correction_rotation_rad
+        margins["correction_rotation"] = float((lim - ang).min(initial=np.inf)) / ARCSEC
+        out += _emit(where, "correction_rotation", ang > lim, ang / ARCSEC, lim / ARCSEC,
+                     "arcsec", "correction of {value:.4g} arcsec exceeds the plausible "
+                     "{limit:.4g} arcsec: tracker or frame error, fault (do not move)")
+    if limits.max_correction_translation_m is not None:
+        d = np.linalg.norm(t, axis=-1)
+        lim = limits.max_correction_translation_m
+        margins["correction_translation"] = float((lim - d).min(initial=np.inf))
+        out += _emit(where, "correction_translation", d > lim, d, lim, "m",
+                     "correction of {value:.4g} m exceeds the plausible {limit:.4g} m: tracker "
+                     "or frame error, fault (do not move)")
+    return out, margins
+
+
+def check_stage(limits: SafetyLimits, beta: ArrayLike, *, field: ArrayLike | None = None,
+                index: ArrayLike | None = None, phase: str | None = None) -> list[Violation]:
+    """Stage soft limits on β (rad, scalar or (N,)); a non-finite β is a violation."""
+    b = np.atleast_1d(np.asarray(beta, float))
+    return _stage_checks(limits, b, _Where.of(len(b), index, field, phase))[0]
+
+
+def _stage_checks(limits: SafetyLimits, b: Arr, where: _Where
+                  ) -> tuple[list[Violation], dict[str, float]]:
+    ok = np.isfinite(b)
+    out = _emit(where, "non_finite", ~ok, b, np.nan, "deg", "the stage angle is not finite")
+    margins: dict[str, float] = {}
+    bb = np.where(ok, b, 0.0)
+    m = np.full(len(b), np.inf)
+    if limits.beta_min_rad is not None:
+        m = np.minimum(m, bb - limits.beta_min_rad)
+        out += _emit(where, "stage_beta", ok & (bb < limits.beta_min_rad), np.degrees(bb),
+                     math.degrees(limits.beta_min_rad), "deg",
+                     "β = {value:.4g} deg is below the stage soft limit {limit:.4g} deg")
+    if limits.beta_max_rad is not None:
+        m = np.minimum(m, limits.beta_max_rad - bb)
+        out += _emit(where, "stage_beta", ok & (bb > limits.beta_max_rad), np.degrees(bb),
+                     math.degrees(limits.beta_max_rad), "deg",
+                     "β = {value:.4g} deg is above the stage soft limit {limit:.4g} deg")
+    if limits.beta_min_rad is not None or limits.beta_max_rad is not None:
+        margins["stage_beta"] = math.degrees(float(np.where(ok, m, np.inf).min(initial=np.inf)))
+    return out, margins
+
+
+def check_speed(limits: SafetyLimits, speed: float | None, acceleration: float | None = None
+                ) -> list[Violation]:
+    """A requested tool speed (m/s) / acceleration (m/s²) above the maximum is refused (not
+    clamped); a non-positive or non-finite request is refused too. ``None`` = not requested."""
+    where = _Where(None, None, None)
+    out: list[Violation] = []
+    for kind, v, lim, unit in (("speed", speed, limits.max_tool_speed_m_s, "m/s"),
+                               ("acceleration", acceleration, limits.max_tool_acceleration_m_s2,
+                                "m/s²")):
+        if v is None:
+            continue
+        val = np.array([float(v)])
+        bad_value = ~np.isfinite(val) | (val <= 0)
+        out += _emit(where, kind, bad_value, val, np.nan if lim is None else lim, unit,
+                     f"requested tool {kind} {{value:.4g}} {{unit}} is not a positive finite "
+                     "number; refused")
+        if lim is not None:
+            out += _emit(where, kind, ~bad_value & (val > lim), val, lim, unit,
+                         f"requested tool {kind} {{value:.4g}} {{unit}} exceeds the maximum "
+                         "{limit:.4g} {unit}; refused (lower the request, it is not clamped)")
+    return out
+
+
+# --- keep-out ------------------------------------------------------------------------------------
+def _rotate_about(axis: Arr, v: Arr, angle: Arr) -> Arr:
+    """Rodrigues: vectors v (…,3) turned by angle (…) about the unit axis (3,)."""
+    c, s = np.cos(angle)[..., None], np.sin(angle)[..., None]
+    return v * c + np.cross(axis, v) * s + np.outer(np.ravel(v @ axis), axis).reshape(v.shape) * (
+        1 - c)
+
+
+def arm_direction(char: Characterisation, beta: ArrayLike) -> Arr:
+    """Direction of the detector arm at stage angle β (…): the characterised V_observation of the
+    nearest table node, turned about the characterised axis by the remaining angle. Exact at the
+    nodes, a rotation about the axis in between and beyond the table (so β = 0 works too)."""
+    table = char.alpha_table
+    b = np.asarray(beta, float)
+    axis = np.asarray(char.detector_axis_s0, float)
+    axis = axis / np.linalg.norm(axis)
+    if table.v_observation is None:
+        raise ValueError("the characterisation's alpha(beta) table carries no observation vectors")
+    j = np.abs(b[..., None] - table.beta).argmin(-1)
+    return _rotate_about(axis, table.v_observation[j], b - table.beta[j])
+
+
+def _point_segment_distance(p: Arr, a: Arr, b: Arr) -> Arr:
+    ab = b - a
+    t = np.clip(np.sum((p - a) * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-300), 0.0, 1.0)
+    return np.linalg.norm(p - (a + t[..., None] * ab), axis=-1)
+
+
+def sweep_steps(keep: KeepOut, beta_from: Arr, beta_to: Arr) -> int:
+    """Number of arm positions sampled per sweep so consecutive positions are at most
+    clearance/4 apart at the outer radius (the reported clearance is good to ~clearance/8)."""
+    span = float(np.max(np.abs(np.asarray(beta_to) - np.asarray(beta_from)), initial=0.0))
+    step = keep.clearance_m / 4.0 / keep.arm_outer_radius_m
+    return int(min(4000, max(2, math.ceil(span / step) + 1)))
+
+
+def sweep_clearance(limits: SafetyLimits, char: Characterisation, s3_R: ArrayLike,
+                    s3_o: ArrayLike, flange_o_s0: ArrayLike, beta_from: ArrayLike,
+                    beta_to: ArrayLike) -> Arr:
+    """Clearance (m, (N,); < 0 = collision) between the detector arm swept from ``beta_from`` to
+    ``beta_to`` and the sample (S3 at ``s3_R``, ``s3_o`` in S0) and the tool segment from the S3
+    origin to the flange origin (``flange_o_s0``, S0), each pose held during its sweep.
+
+    clearance = min over points of (distance to the arm segment − the point's radius) − the arm
+    clearance radius; the point's radius is ``tool_radius_m`` along the tool, ``flange_radius_m``
+    at the flange, 0 on the sample. inf when no keep-out is configured. Nominally the flange is
+    behind the sample (tool along −Z of S3), so the arm, which looks at the front, stays clear.
+    """
+    R3 = np.asarray(s3_R, float).reshape(-1, 3, 3)
+    o3 = np.asarray(s3_o, float).reshape(-1, 3)
+    fo = np.asarray(flange_o_s0, float).reshape(-1, 3)
+    n = len(o3)
+    keep = limits.keep_out
+    if keep is None:
+        return np.full(n, np.inf)
+    b0 = np.broadcast_to(np.asarray(beta_from, float), (n,))
+    b1 = np.broadcast_to(np.asarray(beta_to, float), (n,))
+    m = sweep_steps(keep, b0, b1)
+    s = np.linspace(0.0, 1.0, m)
+    betas = b0[:, None] + (b1 - b0)[:, None] * s  # (N, M)
+    d = arm_direction(char, betas)  # (N, M, 3)
+    axis = np.asarray(char.detector_axis_s0, float) / np.linalg.norm(char.detector_axis_s0)
+    base = np.asarray(char.detector_centre_s0, float) + keep.arm_axial_offset_m * axis
+    a = base + keep.arm_inner_radius_m * d
+    b = base + keep.arm_outer_radius_m * d
+    length = float(np.max(np.linalg.norm(fo - o3, axis=-1), initial=0.0))
+    n_tool = int(min(200, max(2, math.ceil(2 * length / keep.clearance_m) + 1)))
+    tool_s = np.linspace(0.0, 1.0, n_tool)
+    tool = o3[:, None, :] + tool_s[:, None] * (fo - o3)[:, None, :]  # (N, T, 3)
+    pts = [tool]
+    radii = [np.where(tool_s < 1.0, keep.tool_radius_m, keep.flange_radius_m)]
+    if limits.sample is not None:
+        local = limits.sample.local_points()
+        pts.append(np.einsum("nij,pj->npi", R3, local) + o3[:, None, :])
+        radii.append(np.zeros(len(local)))
+    p = np.concatenate(pts, axis=1)  # (N, P, 3)
+    r = np.concatenate(radii)
+    out = np.empty(n)
+    chunk = max(1, int(2_000_000 // max(1, m * p.shape[1])))
+    for lo in range(0, n, chunk):
+        sl = slice(lo, lo + chunk)
+        dist = _point_segment_distance(p[sl, None, :, :], a[sl, :, None, :], b[sl, :, None, :])
+        out[sl] = (dist - r).min(axis=(1, 2)) - keep.clearance_m
+    return out
+
+
+def check_keep_out(limits: SafetyLimits, char: Characterisation, plan: FieldPlan, i: int,
+                   beta_from: float, *, beta_to: float | None = None,
+                   phase: str | None = None) -> list[Violation]:
+    """Keep-out for turning the stage from ``beta_from`` to ``beta_to`` (default: β of field i)
+    with the robot holding the COMMANDED pose of field i. For the other motion order (stage turns
+    while the previous pose is held) call it with that field's index and ``beta_to``."""
+    bt = plan.beta[i] if beta_to is None else beta_to
+    fo = char.s1_in_s0.to_parent(plan.flange_translation_s1[i])
+    c = sweep_clearance(limits, char, plan.command_rotation_s0[i], plan.command_origin_s0[i], fo,
+                        beta_from, bt)
+    return _keep_out_violations(limits, c, _Where.of(1, [i], plan.fields[i], phase),
+                                np.atleast_1d(beta_from), np.atleast_1d(bt))
+
+
+def _keep_out_violations(limits: SafetyLimits, clearance: Arr, where: _Where, b0: Arr, b1: Arr
+                         ) -> list[Violation]:
+    if limits.keep_out is None:
+        return []
+    ok = np.isfinite(clearance)
+    out = _emit(where, "non_finite", ~ok, clearance, np.nan, "m",
+                "the keep-out clearance is not finite (non-finite pose or stage angle)")
+    def sweep(j: int) -> str:
+        if b0[j] == b1[j]:
+            return f" at β = {math.degrees(b1[j]):.4g} deg"
+        return (f" while the stage turns from β = {math.degrees(b0[j]):.4g} to "
+                f"{math.degrees(b1[j]):.4g} deg")
+
+    return out + _emit(where, "keep_out", ok & (clearance < 0), clearance, 0.0, "m",
+                       "keep-out: clearance {value:.4g} m (< 0) between the detector arm and "
+                       "the sample or robot", sweep)
+
+
+# --- whole plans ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PlanCheck:
+    """Result of checking a sequence of commands: every violation, the smallest margin per kind
+    (in the kind's unit: m, arcsec, deg), and the keep-out clearance per command (m)."""
+
+    violations: tuple[Violation, ...]
+    margins: dict[str, float]
+    clearance_m: Arr
+
+
+@dataclass(frozen=True, eq=False)
+class Commands:
+    """N commands in motion order: stage β, flange (S2 in S1), commanded S3 in S0, and the
+    correction applied (R_corr, T_corr), with labels. Built from a FieldPlan or by hand (home)."""
+
+    beta: Arr
+    flange_R_s1: Arr
+    flange_t_s1: Arr
+    s3_R: Arr
+    s3_o: Arr
+    r_corr: Arr
+    t_corr: Arr
+    index: NDArray[np.int64]
+    fields: Arr | None = None
+    phase: tuple[str, ...] | None = None
+
+    @classmethod
+    def from_plan(cls, plan: FieldPlan, index: ArrayLike | None = None,
+                  phase: str | None = None) -> Commands:
+        n = len(plan)
+        r_corr = np.swapaxes(plan.s3_rotation_s0, -1, -2) @ plan.command_rotation_s0
+        idx = np.arange(n) if index is None else np.asarray(index, np.int64)
+        return cls(plan.beta, plan.flange_rotation_s1, plan.flange_translation_s1,
+                   plan.command_rotation_s0, plan.command_origin_s0, r_corr,
+                   plan.command_origin_s0 - plan.s3_origin_s0, idx, plan.fields,
+                   None if phase is None else (phase,) * n)
+
+
+def check_commands(limits: SafetyLimits, char: Characterisation, cmds: Commands, *,
+                   beta_start: float | None = None) -> PlanCheck:
+    """Every limit over a command sequence. The keep-out of command i covers the stage turning
+    from the previous β (``beta_start`` for the first; none if None) to β_i with either pose
+    i−1 or pose i held, so both motion orders (robot first or stage first) are covered."""
+    n = len(cmds.beta)
+    where = _Where(cmds.index, cmds.fields, cmds.phase)
+    out: list[Violation] = []
+    margins: dict[str, float] = {}
+    for viol, marg in (
+        _pose_checks(limits, cmds.flange_R_s1, cmds.flange_t_s1, cmds.s3_R, cmds.s3_o, where),
+        _correction_checks(limits, cmds.r_corr, cmds.t_corr, where),
+        _stage_checks(limits, cmds.beta, where),
+    ):
+        out += viol
+        margins.update(marg)
+    clearance = np.full(n, np.inf)
+    if limits.keep_out is not None and n:
+        fo = cmds.flange_t_s1 @ char.s1_in_s0.rotation.T + char.s1_in_s0.origin
+        beta = np.where(np.isfinite(cmds.beta), cmds.beta, 0.0)
+        b0 = np.concatenate([[beta[0] if beta_start is None else beta_start], beta[:-1]])
+        good = _finite_rows(cmds.s3_R, cmds.s3_o, fo) & np.isfinite(cmds.beta)
+        R3 = np.where(good[:, None, None], cmds.s3_R, np.eye(3))
+        o3 = np.where(good[:, None], cmds.s3_o, 0.0)
+        fo = np.where(good[:, None], fo, 0.0)
+        held_now = sweep_clearance(limits, char, R3, o3, fo, b0, beta)
+        prev = np.r_[0, np.arange(n - 1)]
+        held_before = sweep_clearance(limits, char, R3[prev], o3[prev], fo[prev], b0, beta)
+        held_before[0] = np.inf
+        clearance = np.where(good, np.minimum(held_now, held_before), np.inf)
+        margins["keep_out"] = float(clearance.min(initial=np.inf))
+        out += _keep_out_violations(limits, clearance, where, b0, beta)
+    order = {k: j for j, k in enumerate(KINDS)}
+    out.sort(key=lambda v: (order.get(v.kind, 99), v.phase or "", v.index or 0))
+    return PlanCheck(tuple(out), margins, clearance)
+
+
+def check_plan(limits: SafetyLimits, plan: FieldPlan, char: Characterisation, *,
+               beta_start: float | None = None, phase: str | None = None) -> list[Violation]:
+    """Every limit for a whole :class:`FieldPlan`, in field order (see :func:`check_commands`)."""
+    return list(check_commands(limits, char, Commands.from_plan(plan, phase=phase),
+                               beta_start=beta_start).violations)
