@@ -1,0 +1,113 @@
+"""Abort during a move on the twin; bad files; reusing (or refusing) an earlier calibration."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import pytest
+from conftest import DEMO, read_log
+
+from bsdf_instrument.store import RunStore
+from sequences import runner
+
+ACQUIRE_ONLY = """\
+name: reuse
+sample: {{id: REUSE-001}}
+phases:
+{characterise}  - acquire:
+      grid: {{theta_i_deg: [0, 45], theta_s_deg: [30, 60]}}
+      calibration: {calibration}
+"""
+
+
+def test_abort_during_a_move_safes_robot_and_stage_and_keeps_the_data(tmp_path: Path) -> None:
+    prepared = runner.prepare_new(DEMO, None, tmp_path / "run", seed=3)
+    seq = prepared.sequencer
+    robot = seq.instruments["robot"]
+    stage = seq.instruments["stage"]
+    original = robot.move_to
+    moves = {"n": 0}
+
+    def move_then_abort(pose, **kw):  # type: ignore[no-untyped-def]
+        if seq.state == "acquiring":
+            moves["n"] += 1
+            if moves["n"] == 6:  # mid-acquisition: the operator aborts while the arm moves
+                t = threading.Thread(target=seq.abort, args=("operator pressed abort",))
+                t.start()
+                t.join()
+        return original(pose, **kw)
+
+    robot.move_to = move_then_abort  # type: ignore[method-assign]
+    outcome = runner.execute(prepared, console=None)
+    assert outcome.state == "aborted"
+    assert not robot.is_moving() and not stage.is_moving()
+    with RunStore.open(tmp_path / "run") as store:
+        assert store.status == "aborted"
+        kept = store.points("acquire")
+        assert store.load_calibration() is not None
+    assert 3 <= len(kept) < 16  # the points measured before the abort are kept
+    lines = read_log(tmp_path / "run")
+    events = [d["event"] for d in lines]
+    assert events.index("aborting") < events.index("safing_started") < events.index("run_ended")
+    safed = {d["instrument"]: d for d in lines if d["event"] == "safed"}
+    assert safed["robot"]["moving"] is False and safed["stage"]["moving"] is False
+    states = [d["state"] for d in lines if d["event"] == "state"]
+    assert states[-2:] == ["safing", "aborted"]
+    # and the aborted run can be finished
+    again = runner.execute(runner.prepare_resume(tmp_path / "run"), console=None)
+    assert again.state == "finished"
+    with RunStore.open(tmp_path / "run") as store:
+        assert len(store.points("acquire")) == 16
+
+
+@pytest.mark.parametrize(("text", "field"), [
+    (DEMO.read_text().replace("samples: 10 ", "sampels: 10 "), "sampels"),
+    (DEMO.read_text().replace("tolerance_arcsec: 20", "tolerance_arcsec: -5"),
+     "tolerance_arcsec"),
+    (DEMO.read_text().replace("theta_i_deg: [0, 30, 45, 70]", "theta_i_deg: [0, 30, 95]"),
+     "theta_i_deg"),
+])
+def test_bad_sequence_file_exits_2_with_one_line_naming_the_field(tmp_path: Path, cli,
+                                                                  text: str, field: str) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text)
+    rc, out, err = cli("run", bad, "--out", tmp_path / "run")
+    assert rc == 2
+    assert len(err.strip().splitlines()) == 1 and field in err and "bad.yaml" in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_bad_bench_file_exits_2_with_one_line_naming_the_field(tmp_path: Path, cli) -> None:
+    bench = runner.bench_file(None).read_text().replace("radius_m: 0.5", "radius_m: -0.5")
+    bad = tmp_path / "bench.yaml"
+    bad.write_text(bench)
+    rc, out, err = cli("run", DEMO, "--bench", bad, "--out", tmp_path / "run")
+    assert rc == 2
+    assert len(err.strip().splitlines()) == 1 and "radius_m" in err and "bench.yaml" in err
+
+
+def test_an_earlier_calibration_is_reused_and_a_mismatched_one_refused(tmp_path: Path,
+                                                                        cli) -> None:
+    cal = tmp_path / "cal"
+    rc, out, _ = cli("run", "calibrate-only", "--out", cal, "--quiet")
+    assert rc == 0, out
+    # acquisition without its own characterisation: the table's is adopted
+    seq = tmp_path / "reuse.yaml"
+    seq.write_text(ACQUIRE_ONLY.format(characterise="", calibration=cal))
+    rc, out, err = cli("run", seq, "--out", tmp_path / "reuse", "--quiet")
+    assert rc == 0, out + err
+    assert f"compensation table: run {cal}" in out
+    with RunStore.open(tmp_path / "reuse") as store:
+        assert len(store.points("acquire")) == 4
+    # another bench configuration: refused before anything is created
+    rc, out, err = cli("run", seq, "--bench", "csl-config2", "--out", tmp_path / "other")
+    assert rc == 1 and "another bench configuration" in err
+    assert not (tmp_path / "other").exists()
+    # same bench file, but the bench itself changed (another as-built twin): stale
+    seq2 = tmp_path / "stale.yaml"
+    seq2.write_text(ACQUIRE_ONLY.format(characterise="  - characterise: {}\n",
+                                        calibration=cal))
+    rc, out, err = cli("run", seq2, "--out", tmp_path / "stale", "--seed", "99", "--quiet")
+    assert rc == 1
+    assert "stale" in out and "recalibrate" in out
