@@ -384,7 +384,7 @@ def _json_safe(d: Mapping[str, Any]) -> dict[str, Any]:
 
 
 @contextlib.contextmanager
-def interrupt_aborts(seq: Sequencer, stream: IO[str] = sys.stderr,
+def interrupt_aborts(seq: Sequencer, stream: IO[str] | None = None,
                      exit_now: Callable[[int], None] | None = None) -> Iterator[None]:
     """Ctrl-C aborts the run through safing; a second Ctrl-C exits at once (status 130)."""
     import os
@@ -394,18 +394,19 @@ def interrupt_aborts(seq: Sequencer, stream: IO[str] = sys.stderr,
         yield
         return
     hits = 0
+    out = stream if stream is not None else sys.stderr
 
     def handler(signum: int, frame: object) -> None:
         nonlocal hits
         hits += 1
         if hits == 1:
-            stream.write("\ninterrupt: aborting the run through safing "
-                         "(Ctrl-C again to exit at once)\n")
-            stream.flush()
+            out.write("\ninterrupt: aborting the run through safing "
+                      "(Ctrl-C again to exit at once)\n")
+            out.flush()
             seq.abort("Ctrl-C")
         else:
-            stream.write("\ninterrupt: exiting now; robot and stage may still be moving\n")
-            stream.flush()
+            out.write("\ninterrupt: exiting now; robot and stage may still be moving\n")
+            out.flush()
             (exit_now or os._exit)(130)
 
     previous = signal.signal(signal.SIGINT, handler)

@@ -72,7 +72,7 @@ def test_bad_sequence_file_exits_2_with_one_line_naming_the_field(tmp_path: Path
                                                                   text: str, field: str) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text(text)
-    rc, out, err = cli("run", bad, "--out", tmp_path / "run")
+    rc, _, err = cli("run", bad, "--out", tmp_path / "run")
     assert rc == 2
     assert len(err.strip().splitlines()) == 1 and field in err and "bad.yaml" in err
     assert not (tmp_path / "run").exists()
@@ -82,7 +82,7 @@ def test_bad_bench_file_exits_2_with_one_line_naming_the_field(tmp_path: Path, c
     bench = runner.bench_file(None).read_text().replace("radius_m: 0.5", "radius_m: -0.5")
     bad = tmp_path / "bench.yaml"
     bad.write_text(bench)
-    rc, out, err = cli("run", DEMO, "--bench", bad, "--out", tmp_path / "run")
+    rc, _, err = cli("run", DEMO, "--bench", bad, "--out", tmp_path / "run")
     assert rc == 2
     assert len(err.strip().splitlines()) == 1 and "radius_m" in err and "bench.yaml" in err
 
