@@ -92,15 +92,19 @@ def _transition(
     return np.maximum(robot, stage) + _tracker(model, angle, dist)
 
 
-def _costs_from(
-    model: BenchTimeModel, Ra: Arr, ta: Arr, beta: float, Rb: Arr, tb: Arr, lo: Arr, hi: Arr
-) -> tuple[Arr, NDArray[np.bool_]]:
-    """Cheapest transition from one (pose, β) to each candidate group and whether to enter it
-    at its low-β end (sweep forward)."""
+def _robot_costs(model: BenchTimeModel, Ra: Arr, ta: Arr, Rb: Arr, tb: Arr) -> tuple[Arr, Arr]:
+    """(robot move time, tracker time) in s between poses a and b (broadcast)."""
     angle = rotation_angle_between(Ra, Rb)
     dist = np.linalg.norm(tb - ta, axis=-1)
-    robot = robot_time_for(angle, dist, model)
     tracker = _tracker(model, angle, dist)
+    return robot_time_for(angle, dist, model), np.broadcast_to(tracker, angle.shape)
+
+
+def _enter(
+    model: BenchTimeModel, robot: Arr, tracker: Arr, beta: float, lo: Arr, hi: Arr
+) -> tuple[Arr, NDArray[np.bool_]]:
+    """Cheapest transition into each candidate group given the robot part, and whether to
+    enter it at its low-β end (sweep forward)."""
     c_lo = np.maximum(robot, stage_move_time(beta, lo, model))
     c_hi = np.maximum(robot, stage_move_time(beta, hi, model))
     fw = c_lo <= c_hi
@@ -150,9 +154,17 @@ def _nearest_neighbour_tour(
     groups: _Groups, model: BenchTimeModel, start: int, k: int
 ) -> tuple[Idx, NDArray[np.bool_]]:
     """Greedy tour from ``start``: each step goes to the unvisited group (and sweep direction)
-    with the smallest transition cost among the KD-tree's nearest candidates."""
+    with the smallest transition cost among the ``k`` KD-tree neighbours of the current group
+    (robot parts precomputed for all groups at once); when they are all visited, among more
+    neighbours of the current (pose, β), and finally among all unvisited groups."""
     g = len(groups)
-    tree = cKDTree(_embedding(groups, model, 0.5 * (groups.lo + groups.hi)))
+    mid = 0.5 * (groups.lo + groups.hi)
+    X = _embedding(groups, model, mid)
+    tree = cKDTree(X)
+    kk = min(k + 1, g)
+    nbr = tree.query(X, k=kk)[1].reshape(g, kk)
+    robot_nb, tracker_nb = _robot_costs(model, groups.R[:, None], groups.t[:, None],
+                                        groups.R[nbr], groups.t[nbr])
     visited = np.zeros(g, dtype=bool)
     tour = np.empty(g, dtype=np.int64)
     forward = np.ones(g, dtype=bool)
@@ -160,20 +172,20 @@ def _nearest_neighbour_tour(
     visited[cur] = True
     tour[0] = cur
     for step in range(1, g):
-        q = _embedding_point(groups, model, cur, beta)
-        cand = np.zeros(0, dtype=np.int64)
-        for kk in (k, 8 * k):
-            if kk >= g - step + 1 and kk != k:
-                break
-            _, ii = tree.query(q, k=min(kk, g))
-            ii = np.atleast_1d(ii)
-            cand = ii[~visited[ii]]
-            if cand.size:
-                break
-        if cand.size == 0:
-            cand = np.flatnonzero(~visited)
-        cost, fw = _costs_from(model, groups.R[cur], groups.t[cur], beta,
-                               groups.R[cand], groups.t[cand], groups.lo[cand], groups.hi[cand])
+        free = ~visited[nbr[cur]]
+        if free.any():
+            cand = nbr[cur][free]
+            robot, tracker = robot_nb[cur][free], tracker_nb[cur][free]
+        else:
+            cand = np.zeros(0, dtype=np.int64)
+            if 8 * k < g - step:
+                ii = tree.query(_embedding_point(groups, model, cur, beta), k=8 * k)[1]
+                cand = ii[~visited[ii]]
+            if cand.size == 0:
+                cand = np.flatnonzero(~visited)
+            robot, tracker = _robot_costs(model, groups.R[cur], groups.t[cur], groups.R[cand],
+                                          groups.t[cand])
+        cost, fw = _enter(model, robot, tracker, beta, groups.lo[cand], groups.hi[cand])
         best = np.flatnonzero(cost == cost.min())
         pick = best[np.argmin(cand[best])]
         cur = int(cand[pick])
@@ -237,7 +249,7 @@ def order_fields(
     *,
     candidates: int = 16,
     two_opt_max_groups: int = 1500,
-    two_opt_passes: int = 4,
+    two_opt_passes: int = 2,
 ) -> Idx:
     """A permutation of ``range(len(plan))``: the order in which to visit the fields.
 
