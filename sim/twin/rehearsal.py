@@ -1,18 +1,143 @@
 """Twin-backed device models for the protocol emulators ("rehearsal"): the real drivers, over
 real sockets, measure the simulated bench.
 
-Implemented: the stage (ESP301 emulator's ``StageModel``: a trapezoidal axis whose position drives
-the twin's β) and the radiometer (Keithley emulator's ``RadiometerModel``: the twin's detector
-current, noise and offset). The tracker and robot models are not written yet (see the report).
+Models: the tracker (emScon emulator's ``TrackerModel``: the twin's true SMR positions, its
+noise and beam breaks), the robot (UR emulator's ``RobotModel``: the controller's trapezoidal
+motion of :class:`~sim.emulators.ur.PerfectRobotModel`, which is what the controller believes,
+while every commanded move also moves the twin's flange, with its systematic and non-repeatable
+errors that only the tracker sees), the stage (ESP301 emulator's ``StageModel``: a trapezoidal
+axis whose position drives the twin's β) and the radiometer (Keithley emulator's
+``RadiometerModel``: the twin's detector current, noise and offset).
 """
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
+
+from bsdf_instrument.frames import Frame
+from sim.emulators.emscon import BeamLost
 from sim.emulators.esp301 import TrapezoidStage
+from sim.emulators.ur import PerfectRobotModel
+from sim.resources import bench_path
 from sim.twin.physics import Twin
+
+Arr = NDArray[np.float64]
+
+
+def twin_from_profile(path_or_name: str | Path, seed: int | None = None) -> Twin:
+    """The twin of a bench/profile file, or of a shipped bench by name (``csl-config1``);
+    ``seed`` overrides the profile's master seed (None keeps it)."""
+    overrides = None if seed is None else {"seed": int(seed)}
+    return Twin.from_profile(bench_path(path_or_name), overrides)
+
+
+def pose6_to_frame(pose6: ArrayLike) -> Frame:
+    """UR ``[x, y, z, rx, ry, rz]`` (m, rotation vector rad) of the flange → S2 in S1."""
+    p = np.asarray(pose6, dtype=float).reshape(6)
+    return Frame(Rotation.from_rotvec(p[3:]).as_matrix(), p[:3].copy(), "S2", "S1")
+
+
+def frame_to_pose6(f: Frame) -> Arr:
+    """S2 in S1 → UR ``[x, y, z, rx, ry, rz]``."""
+    return np.concatenate([f.origin, Rotation.from_matrix(f.rotation).as_rotvec()])
+
+
+class TwinTrackerModel:
+    """emScon ``TrackerModel`` on the twin: the beam locks onto the SMR (every frame's, plus the
+    detector SMR at the current β) whose true direction from the tracker origin is nearest the
+    pointed direction, within ``acceptance_rad``; readings get the twin's tracker noise and its
+    beam-break draw. Before any GoPosition the beam is on the first SMR of the twin."""
+
+    def __init__(self, twin: Twin, *, acceptance_rad: float = 0.005) -> None:
+        self.twin = twin
+        self.acceptance_rad = float(acceptance_rad)
+        self._direction: Arr | None = None
+
+    def _positions(self) -> tuple[list[str], Arr]:
+        with self.twin.lock:
+            names = self.twin.smr_names()
+            return names, np.array([self.twin.smr_true_t(n) for n in names])
+
+    def locked_smr(self) -> str | None:
+        """Name of the SMR in the beam now, or None."""
+        names, xyz = self._positions()
+        if self._direction is None:
+            return names[0]
+        u = xyz / np.linalg.norm(xyz, axis=1, keepdims=True)
+        angles = np.arccos(np.clip(u @ self._direction, -1.0, 1.0))
+        i = int(np.argmin(angles))
+        return names[i] if angles[i] <= self.acceptance_rad else None
+
+    def point_at(self, near_xyz_m: Arr) -> None:
+        v = np.asarray(near_xyz_m, dtype=float)
+        n = float(np.linalg.norm(v))
+        self._direction = v / n if math.isfinite(n) and n > 0 else None
+
+    def beam_locked(self) -> bool:
+        return self.locked_smr() is not None
+
+    def measure(self, near_xyz_m: Arr | None, duration_s: float) -> tuple[Arr, Arr]:
+        if near_xyz_m is not None:
+            self.point_at(near_xyz_m)
+        name = self.locked_smr()
+        if name is None:
+            raise BeamLost("no reflector of the twin within the acceptance angle of the beam")
+        if self.twin.beam_breaks():
+            raise BeamLost(f"beam broken while measuring {name}")
+        sigma = self.twin.params.tracker.sigma_m
+        return self.twin.smr_true_t(name) + self.twin.tracker_noise((3,)), np.full(3, sigma)
+
+
+class TwinRobotModel:
+    """UR ``RobotModel`` on the twin: the controller's view (actual/target pose, speed, modes)
+    is a :class:`PerfectRobotModel` — encoder kinematics on the commanded path — while each
+    commanded move (and a stop part-way) moves the twin's flange to that pose, so the tracker
+    sees the true, erroneous pose. The twin takes the final pose at once: a tracker reading
+    during a move sees the end pose."""
+
+    def __init__(self, twin: Twin) -> None:
+        self.twin = twin
+        self.inner = PerfectRobotModel(home=frame_to_pose6(twin.flange_cmd))
+
+    def command_move(self, pose: Arr, v: float, a: float, now: float) -> None:
+        self.inner.command_move(pose, v, a, now)
+        self.twin.move_robot(pose6_to_frame(pose))
+
+    def stop(self, now: float) -> None:
+        was_moving = self.inner.moving(now)
+        self.inner.stop(now)
+        if was_moving:
+            self.twin.move_robot(pose6_to_frame(self.inner.actual_pose(now)))
+
+    def actual_pose(self, now: float) -> Arr:
+        return self.inner.actual_pose(now)
+
+    def target_pose(self, now: float) -> Arr:
+        return self.inner.target_pose(now)
+
+    def tcp_speed(self, now: float) -> Arr:
+        return self.inner.tcp_speed(now)
+
+    def moving(self, now: float) -> bool:
+        return self.inner.moving(now)
+
+    def robot_mode(self, now: float) -> int:
+        return self.inner.robot_mode(now)
+
+    def set_robot_mode(self, mode: int, now: float) -> None:
+        self.inner.set_robot_mode(mode, now)
+
+    def safety_mode(self, now: float) -> int:
+        return self.inner.safety_mode(now)
+
+    def set_safety_mode(self, mode: int, now: float) -> None:
+        self.inner.set_safety_mode(mode, now)
 
 
 class TwinStageModel:
@@ -66,5 +191,7 @@ class TwinRadiometerModel:
 
 
 def rehearsal_models(twin: Twin) -> dict[str, Any]:
-    """role → twin-backed device model for ``make_<role>_emulator(model=...)``."""
-    return {"stage": TwinStageModel(twin), "radiometer": TwinRadiometerModel(twin)}
+    """role → twin-backed device model for ``make_<role>_emulator(model=...)`` (all four roles,
+    sharing one twin)."""
+    return {"tracker": TwinTrackerModel(twin), "robot": TwinRobotModel(twin),
+            "stage": TwinStageModel(twin), "radiometer": TwinRadiometerModel(twin)}

@@ -1,15 +1,25 @@
-"""Rehearsal: the real Keithley and ESP301 drivers, over sockets, measure the twin."""
+"""Rehearsal: the real drivers (Keithley, ESP301, emScon, UR), over sockets, measure the twin."""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from typing import Any
 
+import numpy as np
 import pytest
+from numpy.typing import NDArray
 
+from bsdf_instrument.frames import Frame
 from drivers.clock import ManualClock
+from drivers.interfaces import Pose
+from drivers.registry import DriverContext, create
+from sim.emulators.emscon import BeamLost
+from sim.emulators.runner import running_emulators
+from sim.emulators.ur import make_robot_emulator
 from sim.twin.physics import Twin
 from sim.twin.profile import shipped_profiles
-from sim.twin.rehearsal import rehearsal_models
+from sim.twin.rehearsal import rehearsal_models, twin_from_profile
 
 
 def test_keithley_driver_reads_the_twin_detector() -> None:
@@ -47,3 +57,114 @@ def test_esp301_driver_turns_the_twin_detector() -> None:
         finally:
             drv.close()
     assert twin.beta_cmd == pytest.approx(math.radians(40.0), abs=1e-4)
+
+
+# --- tracker and robot: the real emScon and UR drivers, registry-built, over sockets -----------
+SIGMA_BOUND = 5.0  # per-axis bound in tracker σ for a single reading
+
+
+@pytest.fixture
+def twin() -> Twin:
+    return twin_from_profile("csl-config1", seed=11)
+
+
+@pytest.fixture
+def tracker_and_robot(twin: Twin) -> Iterator[tuple[Any, Any]]:
+    """Tracker (runner, ManualClock: the 10 s Initialize is virtual) and UR robot (short power-on
+    delays, real clock) emulators on one twin, with registry-built real drivers connected."""
+    clock = ManualClock()
+    models = rehearsal_models(twin)
+    robot_emu = make_robot_emulator(port=0, model=models["robot"], power_on_delay=0.02,
+                                    brake_release_delay=0.02)
+    with running_emulators(roles=("tracker",), ports={"tracker": 0}, clock=clock,
+                           models=models) as emus, robot_emu:
+        tracker = create("tracker", "leica-emscon", name="tracker",
+                         address=emus.addresses["tracker"],
+                         options={"timeout_s": 5.0, "meas_time_ms": 100},
+                         context=DriverContext(clock=clock))
+        robot = create("robot", "ur", name="arm", address=robot_emu.visa_address,
+                       options={"poll_interval": 0.01, "speed": 0.5})
+        tracker.connect()
+        robot.connect()
+        try:
+            tracker.initialise()
+            robot.power_on()
+            yield tracker, robot
+        finally:
+            robot.close()
+            tracker.close()
+
+
+def test_twin_from_profile_takes_a_shipped_name_or_a_path_and_a_seed() -> None:
+    by_name = twin_from_profile("csl-config1", seed=5)
+    by_path = twin_from_profile(shipped_profiles()[0], seed=5)
+    assert by_name.params.seed == by_path.params.seed == 5
+    np.testing.assert_array_equal(by_name.s0_true.origin, by_path.s0_true.origin)
+    assert not np.array_equal(twin_from_profile("csl-config1", seed=6).s0_true.origin,
+                              by_name.s0_true.origin)
+
+
+def test_rehearsal_models_cover_all_four_roles(twin: Twin) -> None:
+    from sim.emulators.emscon import TrackerModel
+    from sim.emulators.ur import RobotModel
+
+    models = rehearsal_models(twin)
+    assert set(models) == {"tracker", "robot", "stage", "radiometer"}
+    assert isinstance(models["tracker"], TrackerModel)
+    assert isinstance(models["robot"], RobotModel)
+
+
+def test_tracker_model_loses_the_beam_away_from_every_smr(twin: Twin) -> None:
+    model = rehearsal_models(twin)["tracker"]
+    truth = twin.smr_true_t("S0-1")
+    off = truth + np.cross(truth, [0.0, 0.0, 1.0]) / np.linalg.norm(truth) * 0.1  # ~30 mrad
+    model.point_at(off)
+    assert not model.beam_locked()
+    with pytest.raises(BeamLost):
+        model.measure(off, 0.1)
+    twin.beam_break_armed = 1
+    with pytest.raises(BeamLost):
+        model.measure(truth, 0.1)
+    xyz, std = model.measure(truth, 0.1)
+    assert np.all(np.abs(xyz - truth) < SIGMA_BOUND * std)
+
+
+def test_tracker_driver_measures_an_s0_smr_of_the_twin(
+        twin: Twin, tracker_and_robot: tuple[Any, Any]) -> None:
+    tracker, _ = tracker_and_robot
+    sigma = twin.params.tracker.sigma_m
+    for name in ("S0-1", "S0-2", "S0-3"):
+        truth = twin.smr_true_t(name)
+        nominal = twin.geometry.s0_in_tracker.to_parent(twin.geometry.layouts["S0"].coords[
+            twin.geometry.layouts["S0"].names.index(name)])
+        p = tracker.measure(name, near=nominal)
+        assert np.all(np.abs(p.xyz - truth) < SIGMA_BOUND * sigma), (name, p.xyz - truth)
+
+
+def _s3_smrs_t(twin: Twin, flange: Frame) -> NDArray[np.float64]:
+    """The twin's S3 SMRs in T for a given flange pose (true frames, true SMR layout)."""
+    s3 = twin.s0_true.compose(twin.s3_in_s0(flange))
+    return np.array([s3.to_parent(x) for x in twin.smr_true["S3"]])
+
+
+def test_robot_move_puts_the_sample_smrs_where_the_twins_true_s3_does(
+        twin: Twin, tracker_and_robot: tuple[Any, Any]) -> None:
+    tracker, robot = tracker_and_robot
+    home = robot.current_pose()
+    target = Pose.from_rotvec(home.rotvec + np.array([0.0, 0.05, 0.0]),
+                              home.translation + np.array([0.03, -0.02, 0.01]))
+    robot.move_to(target)
+    cmd = Frame(target.rotation, target.translation, "S2", "S1")
+    # the controller reports the commanded (encoder) pose, not the twin's erroneous one
+    np.testing.assert_allclose(robot.current_pose().translation, target.translation, atol=1e-6)
+    np.testing.assert_allclose(twin.flange_cmd.origin, target.translation, atol=1e-9)
+    perfect = _s3_smrs_t(twin, cmd)  # where a perfect robot would put them
+    true = _s3_smrs_t(twin, twin.flange_actual)
+    names = twin.geometry.layouts["S3"].names
+    seen = np.array([tracker.measure(n, near=perfect[i]).xyz for i, n in enumerate(names)])
+    sigma = twin.params.tracker.sigma_m
+    assert np.all(np.abs(seen - true) < SIGMA_BOUND * sigma)
+    robot_error = np.linalg.norm(true - perfect, axis=1)
+    seen_error = np.linalg.norm(seen - perfect, axis=1)
+    assert np.all(robot_error > 20 * sigma)  # the twin's arm error dwarfs the tracker noise
+    np.testing.assert_allclose(seen_error, robot_error, atol=SIGMA_BOUND * np.sqrt(3) * sigma)
