@@ -110,6 +110,15 @@ class SampleEnvelope:
         x, y = np.meshgrid(u * self.size[0], u * self.size[1])
         return np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], -1)
 
+    def cover_radius(self, rings: int = 3, per_ring: int = 24) -> float:
+        """Every point of the sample lies within this distance of a :meth:`local_points` point,
+        so inflating those points by it makes the keep-out distance a safe lower bound."""
+        if self.shape == "disc":
+            a = 0.5 * self.size[0]
+            return math.hypot(0.5 * a / rings, a * math.pi / per_ring)
+        n = 2 * rings
+        return 0.5 * math.hypot(self.size[0] / n, self.size[1] / n)
+
 
 @dataclass(frozen=True)
 class KeepOut:
@@ -669,12 +678,42 @@ def _point_segment_distance(p: Arr, a: Arr, b: Arr) -> Arr:
     return np.linalg.norm(p - (a + t[..., None] * ab), axis=-1)
 
 
-def sweep_steps(keep: KeepOut, beta_from: Arr, beta_to: Arr) -> int:
-    """Number of arm positions sampled per sweep so consecutive positions are at most
-    clearance/4 apart at the outer radius (the reported clearance is good to ~clearance/8)."""
-    span = float(np.max(np.abs(np.asarray(beta_to) - np.asarray(beta_from)), initial=0.0))
-    step = keep.clearance_m / 4.0 / keep.arm_outer_radius_m
-    return int(min(4000, max(2, math.ceil(span / step) + 1)))
+def _wrap(x: Arr) -> Arr:
+    """Angles wrapped to [−π, π)."""
+    return (x + np.pi) % (2 * np.pi) - np.pi
+
+
+@dataclass(frozen=True, eq=False)
+class _ArmPlane:
+    """The plane the arm sweeps: base point, axis, in-plane basis, and the cone allowance (the
+    characterised arm directions' largest axial component times the outer radius)."""
+
+    base: Arr
+    axis: Arr
+    e1: Arr
+    e2: Arr
+    cone_m: float
+
+    @classmethod
+    def of(cls, keep: KeepOut, char: Characterisation) -> _ArmPlane:
+        axis = np.asarray(char.detector_axis_s0, float)
+        axis = axis / np.linalg.norm(axis)
+        obs = char.alpha_table.v_observation
+        if obs is None:
+            raise ValueError("the characterisation's alpha(beta) table carries no observation "
+                             "vectors")
+        ref = obs[0] - (obs[0] @ axis) * axis
+        e1 = ref / np.linalg.norm(ref)
+        cone = float(np.max(np.abs(obs @ axis))) * keep.arm_outer_radius_m
+        base = np.asarray(char.detector_centre_s0, float) + keep.arm_axial_offset_m * axis
+        return cls(base, axis, e1, np.cross(axis, e1), cone)
+
+    def angle(self, v: Arr) -> Arr:
+        return np.arctan2(v @ self.e2, v @ self.e1)
+
+    def segment(self, keep: KeepOut, theta: Arr) -> tuple[Arr, Arr]:
+        d = np.cos(theta)[..., None] * self.e1 + np.sin(theta)[..., None] * self.e2
+        return self.base + keep.arm_inner_radius_m * d, self.base + keep.arm_outer_radius_m * d
 
 
 def sweep_clearance(limits: SafetyLimits, char: Characterisation, s3_R: ArrayLike,
@@ -684,10 +723,19 @@ def sweep_clearance(limits: SafetyLimits, char: Characterisation, s3_R: ArrayLik
     ``beta_to`` and the sample (S3 at ``s3_R``, ``s3_o`` in S0) and the tool segment from the S3
     origin to the flange origin (``flange_o_s0``, S0), each pose held during its sweep.
 
-    clearance = min over points of (distance to the arm segment − the point's radius) − the arm
+    The arm sweeps an annular sector (radii inner..outer, angles from its direction at
+    ``beta_from`` to that at ``beta_to``) in the plane normal to the detector axis through the
+    centre (+ axial offset); the distance of a point to that sector is exact (radial clamp inside
+    the angular range, the end segments outside it). A characterised arm slightly out of that
+    plane (a cone) is covered by subtracting outer radius × its largest axial component.
+
+    clearance = min over points of (distance to the swept arm − the point's radius) − the arm
     clearance radius; the point's radius is ``tool_radius_m`` along the tool, ``flange_radius_m``
-    at the flange, 0 on the sample. inf when no keep-out is configured. Nominally the flange is
-    behind the sample (tool along −Z of S3), so the arm, which looks at the front, stays clear.
+    at the flange, 0 on the sample, each plus the spacing allowance of the sampled points
+    (tool: half its step, ≤ clearance/16; sample: :meth:`SampleEnvelope.cover_radius`), so the
+    result is a lower bound of the true clearance, within that allowance of it. inf when no
+    keep-out is configured. Nominally the flange is behind the sample (tool along −Z of S3), so
+    the arm, which looks at the front, stays clear.
     """
     R3 = np.asarray(s3_R, float).reshape(-1, 3, 3)
     o3 = np.asarray(s3_o, float).reshape(-1, 3)
@@ -696,35 +744,40 @@ def sweep_clearance(limits: SafetyLimits, char: Characterisation, s3_R: ArrayLik
     keep = limits.keep_out
     if keep is None:
         return np.full(n, np.inf)
+    plane = _ArmPlane.of(keep, char)
     b0 = np.broadcast_to(np.asarray(beta_from, float), (n,))
     b1 = np.broadcast_to(np.asarray(beta_to, float), (n,))
-    m = sweep_steps(keep, b0, b1)
-    s = np.linspace(0.0, 1.0, m)
-    betas = b0[:, None] + (b1 - b0)[:, None] * s  # (N, M)
-    d = arm_direction(char, betas)  # (N, M, 3)
-    axis = np.asarray(char.detector_axis_s0, float) / np.linalg.norm(char.detector_axis_s0)
-    base = np.asarray(char.detector_centre_s0, float) + keep.arm_axial_offset_m * axis
-    a = base + keep.arm_inner_radius_m * d
-    b = base + keep.arm_outer_radius_m * d
+    th0 = plane.angle(arm_direction(char, b0))
+    th1 = plane.angle(arm_direction(char, b1))
+    span = (b1 - b0) + _wrap((th1 - th0) - (b1 - b0))  # signed, follows the stage (may be > π)
     length = float(np.max(np.linalg.norm(fo - o3, axis=-1), initial=0.0))
-    n_tool = int(min(200, max(2, math.ceil(2 * length / keep.clearance_m) + 1)))
+    n_tool = int(min(400, max(2, math.ceil(8 * length / keep.clearance_m) + 1)))
     tool_s = np.linspace(0.0, 1.0, n_tool)
-    tool = o3[:, None, :] + tool_s[:, None] * (fo - o3)[:, None, :]  # (N, T, 3)
-    pts = [tool]
-    radii = [np.where(tool_s < 1.0, keep.tool_radius_m, keep.flange_radius_m)]
+    half_step = 0.5 * length / (n_tool - 1)  # every tool point is this close to a sampled one
+    pts = [o3[:, None, :] + tool_s[:, None] * (fo - o3)[:, None, :]]  # (N, T, 3)
+    radii = [np.where(tool_s < 1.0, keep.tool_radius_m + half_step,
+                      max(keep.flange_radius_m, keep.tool_radius_m + half_step))]
     if limits.sample is not None:
         local = limits.sample.local_points()
         pts.append(np.einsum("nij,pj->npi", R3, local) + o3[:, None, :])
-        radii.append(np.zeros(len(local)))
+        radii.append(np.full(len(local), limits.sample.cover_radius()))
     p = np.concatenate(pts, axis=1)  # (N, P, 3)
-    r = np.concatenate(radii)
-    out = np.empty(n)
-    chunk = max(1, int(2_000_000 // max(1, m * p.shape[1])))
-    for lo in range(0, n, chunk):
-        sl = slice(lo, lo + chunk)
-        dist = _point_segment_distance(p[sl, None, :, :], a[sl, :, None, :], b[sl, :, None, :])
-        out[sl] = (dist - r).min(axis=(1, 2)) - keep.clearance_m
-    return out
+    q = p - plane.base
+    h = q @ plane.axis
+    x, y = q @ plane.e1, q @ plane.e2
+    rho = np.hypot(x, y)
+    sign = np.where(span < 0, -1.0, 1.0)[:, None]
+    u = np.mod(sign * (np.arctan2(y, x) - th0[:, None]), 2 * np.pi)
+    inside = (u <= np.abs(span)[:, None]) | (np.abs(span)[:, None] >= 2 * np.pi)
+    radial = np.maximum.reduce([keep.arm_inner_radius_m - rho, rho - keep.arm_outer_radius_m,
+                                np.zeros_like(rho)])
+    d_inside = np.hypot(radial, h)
+    a0, e0 = plane.segment(keep, th0)
+    a1, e1 = plane.segment(keep, th1)
+    d_ends = np.minimum(_point_segment_distance(p, a0[:, None], e0[:, None]),
+                        _point_segment_distance(p, a1[:, None], e1[:, None]))
+    dist = np.where(inside, d_inside, d_ends) - np.concatenate(radii)
+    return dist.min(axis=1) - keep.clearance_m - plane.cone_m
 
 
 def check_keep_out(limits: SafetyLimits, char: Characterisation, plan: FieldPlan, i: int,

@@ -50,8 +50,8 @@ def test_clearance_of_a_front_field_is_the_holder_at_the_arm_inner_end(char, lim
     fo = char.s1_in_s0.to_parent(plan.flange_translation_s1)
     got = sweep_clearance(limits, char, plan.command_rotation_s0, plan.command_origin_s0, fo,
                           plan.beta, plan.beta)
-    assert got[0] == pytest.approx(
-        keep.arm_inner_radius_m - keep.tool_radius_m - keep.clearance_m, abs=1e-12)
+    exact = keep.arm_inner_radius_m - keep.tool_radius_m - keep.clearance_m
+    assert exact - keep.clearance_m / 16 <= got[0] <= exact
 
 
 def test_pose_outside_the_workspace_is_caught_and_names_the_field(geometry, char) -> None:
@@ -129,24 +129,40 @@ def test_keep_out_sweep_through_the_holder_is_caught(char, limits) -> None:
     assert len(check_keep_out(limits, char, plan, 1, beta_from=plan.beta[0])) == 1
 
 
+def _brute_clearance(keep, points, radii, b_from, b_to):
+    """Points (P, 3) with radii vs the nominal arm (−cos β, −sin β, 0) at 0.05° steps."""
+    b = np.radians(np.linspace(b_from, b_to, int(abs(b_to - b_from) / 0.05) + 2))
+    d = np.stack([-np.cos(b), -np.sin(b), 0 * b], -1)
+    s = np.clip(points @ d.T, keep.arm_inner_radius_m, keep.arm_outer_radius_m)  # (P, B)
+    dist = np.linalg.norm(points[:, None, :] - s[..., None] * d[None], axis=-1).min(1)
+    return (dist - radii).min() - keep.clearance_m
+
+
 def test_sweep_clearance_matches_a_brute_force_distance(char, limits) -> None:
+    keep = limits.keep_out
     plan = plan_fields(char, np.array([[50, 0, 70, 0]]) * DEG)
     fo = char.s1_in_s0.to_parent(plan.flange_translation_s1[0])
     got = sweep_clearance(limits, char, plan.command_rotation_s0, plan.command_origin_s0, fo,
                           150 * DEG, 20 * DEG)[0]
-    # brute force: flange ball vs arm segments at 0.05° steps, tool as 500 points
-    keep = limits.keep_out
-    b = np.radians(np.arange(20, 150.001, 0.05))
-    d = np.stack([-np.cos(b), -np.sin(b), 0 * b], -1)
     o = plan.command_origin_s0[0]
-    pts = o + np.linspace(0, 1, 500)[:, None] * (fo - o)
-    s = np.clip(pts @ d.T, keep.arm_inner_radius_m, keep.arm_outer_radius_m)  # (P, B)
-    dist = np.linalg.norm(pts[:, None, :] - s[..., None] * d[None], axis=-1).min(1)
+    tool = o + np.linspace(0, 1, 500)[:, None] * (fo - o)
     r = np.where(np.arange(500) < 499, keep.tool_radius_m, keep.flange_radius_m)
-    expect = (dist - r).min() - keep.clearance_m
-    # the sampled sweep is good to clearance/8 (arm step) plus half the tool point spacing
-    assert got == pytest.approx(expect, abs=keep.clearance_m / 8)
+    # brute force is good to ~1e-3 (half its arm step at the outer radius, half its tool step);
+    # the check is a lower bound within clearance/16 (its tool step allowance)
+    brute = _brute_clearance(keep, tool, r, 150, 20)
+    assert brute - keep.clearance_m / 16 - 1e-3 <= got <= brute + 1e-3
     assert got < 0
+    # random tool placements above/below the arm plane and sweeps either way, tool only
+    rng = np.random.default_rng(17)
+    tool_only = SafetyLimits(keep_out=keep)
+    for _ in range(8):
+        o3 = rng.uniform(-0.3, 0.3, 3) * [1, 1, 0.3]
+        fl = o3 + rng.normal(0, 1, 3) / 4
+        b_from, b_to = rng.uniform(2, 178, 2)
+        got = sweep_clearance(tool_only, char, np.eye(3), o3, fl, b_from * DEG, b_to * DEG)[0]
+        pts = o3 + np.linspace(0, 1, 500)[:, None] * (fl - o3)
+        brute = _brute_clearance(keep, pts, r, b_from, b_to)
+        assert brute - keep.clearance_m / 16 - 1e-3 <= got <= brute + 1e-3
 
 
 def test_corrections_above_the_bound_are_faults(char, limits) -> None:
