@@ -21,7 +21,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--twin", metavar="PROFILE",
                    help="back the emulators by the bench twin of this bench/profile file "
                         "(rehearsal: the real drivers measure the simulated bench)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the twin (with --twin)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="seed of the twin (with --twin; default: the profile's own)")
     p.add_argument("--json", action="store_true",
                    help="print one JSON line {role: VISA address} once listening")
 
