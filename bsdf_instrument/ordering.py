@@ -5,7 +5,7 @@ sample about V_incident until the plane (V_inc, V_obs) contains V_observation(β
 one sample pose exactly when they share V_inc and that plane (with the same sense): in-plane
 fields of one incidence, every θs of one φs at normal incidence, repeated fields. Those differ in
 β only, so the stage alone serves them. Every other field needs a robot move — a rotation about
-the beam, with settling and a new tracker measurement, the dominant cost of a point.
+the beam, with settling (and, in a validation run, a tracker measurement): the dominant cost.
 
 The method, on the commanded flange poses (``plan.flange_rotation_s1`` / ``_translation_s1``, so
 compensation corrections are respected):

@@ -155,6 +155,15 @@ def test_never_slower_than_file_order_on_random_grids(
     assert sequence_time(plan, order, model) <= sequence_time(plan, None, model) + 1e-9
 
 
+def test_one_pose_in_shuffled_order_becomes_one_monotonic_sweep() -> None:
+    f = grid([0], [0], [70, 20, 50, 10, 40, 60, 30], [0])
+    plan = plan_of(f)
+    order = order_fields(plan, MODEL)
+    assert is_permutation(order, len(plan))
+    assert np.all(np.diff(plan.beta[order]) > 0)
+    assert sequence_time(plan, order, MODEL) < sequence_time(plan, None, MODEL)
+
+
 def test_file_method_and_trivial_plans() -> None:
     plan = plan_of(grid([0, 30], [0], [20, 40], [0, 90]))
     np.testing.assert_array_equal(order_fields(plan, MODEL, "file"), np.arange(len(plan)))
