@@ -31,10 +31,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from bsdf_instrument.planning import Characterisation, FieldPlan
+from bsdf_instrument.units import ARCSEC
 from drivers.errors import ConfigurationError, LimitViolation
 
 Arr = NDArray[np.float64]
-ARCSEC = math.pi / (180.0 * 3600.0)
 
 KINDS: tuple[str, ...] = (
     "workspace_box", "workspace_sphere", "sample_box", "sample_floor", "speed", "acceleration",
