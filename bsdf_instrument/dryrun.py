@@ -21,12 +21,13 @@ from bsdf_instrument.alignment import AlphaTable, field_alpha
 from bsdf_instrument.compensation import CompensationTable
 from bsdf_instrument.geometry import BenchGeometry
 from bsdf_instrument.limits import (
-    KINDS,
     Commands,
+    PlanCheck,
     SafetyLimits,
     Violation,
     check_commands,
     check_speed,
+    in_motion_order,
 )
 from bsdf_instrument.planning import Characterisation, plan_fields
 
@@ -221,7 +222,10 @@ def dry_run(
     chunks: list[Commands] = []
     early: list[Violation] = []
     counts: list[tuple[str, int]] = []
-    for name, fields in phases:
+    seen: dict[str, int] = {}
+    for raw_name, fields in phases:
+        seen[raw_name] = seen.get(raw_name, 0) + 1
+        name = raw_name if seen[raw_name] == 1 else f"{raw_name}#{seen[raw_name]}"
         if fields is None:
             if name.startswith("characteris"):
                 chunks.append(_home_commands(bench_geometry, char, name))
@@ -233,20 +237,21 @@ def dry_run(
         early += bad
         if cmds is not None:
             chunks.append(cmds)
-    result = None
-    if chunks:
-        result = check_commands(limits, char, _concat(chunks), beta_start=beta_start)
+    result: PlanCheck | None = None
+    all_cmds = _concat(chunks) if chunks else None
+    if all_cmds is not None:
+        result = check_commands(limits, char, all_cmds, beta_start=beta_start)
     found = early + (list(result.violations) if result else [])
     if speed_m_s is not None or acceleration_m_s2 is not None:
         found += check_speed(limits, speed_m_s, acceleration_m_s2)
-    order = {k: j for j, k in enumerate(KINDS)}
-    found.sort(key=lambda v: (order.get(v.kind, 99), v.phase or "", v.index or 0))
-    summaries = _summaries(counts, chunks, found, result, limits)
+    found = in_motion_order(found, [name for name, _ in counts])
+    summaries = _summaries(counts, all_cmds, found, result, limits)
     clearance = None
     if limits.keep_out is not None and result is not None:
         clearance = float(result.clearance_m.min(initial=math.inf))
     lever = float(np.linalg.norm(char.tool.origin))
-    notes = ["poses are planned without corrections; a real command differs by the "
+    planned_with = "without corrections" if compensation is None else "with the given table"
+    notes = [f"poses are planned {planned_with}; a real command differs by the "
              "characterisation's deviation from nominal and by at most the correction bound "
              f"({limits.correction_allowance_m(lever):.3g} m at the flange)"]
     if nominal:
@@ -256,10 +261,10 @@ def dry_run(
                         tuple(limits.unchecked()), nominal, tuple(notes))
 
 
-def _summaries(counts: list[tuple[str, int]], chunks: list[Commands], found: list[Violation],
-               result: Any, limits: SafetyLimits) -> list[PhaseSummary]:
+def _summaries(counts: list[tuple[str, int]], all_cmds: Commands | None,
+               found: list[Violation], result: PlanCheck | None, limits: SafetyLimits
+               ) -> list[PhaseSummary]:
     out = []
-    all_cmds = _concat(chunks) if chunks else None
     for name, n in counts:
         mine = [v for v in found if v.phase == name]
         by_kind: dict[str, int] = {}

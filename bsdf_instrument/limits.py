@@ -443,15 +443,13 @@ class _Where:
             parts.append(f"{phase} ")
         if self.index is not None:
             kw["index"] = int(self.index[j])
-            parts.append(f"field {int(self.index[j])} ")
+            has_field = self.fields is None or bool(np.all(np.isfinite(self.fields[j])))
+            parts.append(f"{'field' if has_field else 'step'} {int(self.index[j])} ")
         if self.fields is not None and np.all(np.isfinite(self.fields[j])):
             deg = tuple(round(math.degrees(float(a)), 4) for a in self.fields[j])
             kw["field_deg"] = deg
             parts.append("(θi, φi, θs, φs) = ({:g}, {:g}, {:g}, {:g}) deg ".format(*deg))
         text = "".join(parts).strip() or "command"
-        if self.index is not None and (self.fields is None or not np.all(
-                np.isfinite(self.fields[j]))):
-            text = text.replace("field ", "step ")
         return text, kw
 
 
@@ -879,13 +877,21 @@ def check_commands(limits: SafetyLimits, char: Characterisation, cmds: Commands,
         held_now = sweep_clearance(limits, char, R3, o3, fo, b0, beta)
         prev = np.r_[0, np.arange(n - 1)]
         held_before = sweep_clearance(limits, char, R3[prev], o3[prev], fo[prev], b0, beta)
-        held_before[0] = np.inf
+        held_before = np.where(good[prev] & (np.arange(n) > 0), held_before, np.inf)
         clearance = np.where(good, np.minimum(held_now, held_before), np.inf)
         margins["keep_out"] = float(clearance.min(initial=np.inf))
         out += _keep_out_violations(limits, clearance, where, b0, beta)
-    order = {k: j for j, k in enumerate(KINDS)}
-    out.sort(key=lambda v: (order.get(v.kind, 99), v.phase or "", v.index or 0))
-    return PlanCheck(tuple(out), margins, clearance)
+    return PlanCheck(tuple(in_motion_order(out, cmds.phase or ())), margins, clearance)
+
+
+def in_motion_order(violations: Sequence[Violation], phases: Sequence[str]) -> list[Violation]:
+    """Violations sorted as the run would meet them: by phase (in ``phases`` order), field index,
+    then kind (:data:`KINDS` order)."""
+    rank = {p: j for j, p in enumerate(dict.fromkeys(phases))}
+    kinds = {k: j for j, k in enumerate(KINDS)}
+    return sorted(violations, key=lambda v: (rank.get(v.phase or "", -1),
+                                             -1 if v.index is None else v.index,
+                                             kinds.get(v.kind, len(kinds))))
 
 
 def check_plan(limits: SafetyLimits, plan: FieldPlan, char: Characterisation, *,

@@ -49,6 +49,8 @@ def test_crafted_sequence_is_refused_before_motion_with_every_field_named(geomet
     assert ("calibrate", 2, "non_finite") in got
     assert ("acquire", 1, "stage_beta") in got  # α = 110°
     assert ("acquire", 2, "workspace_box") in got  # θi = 0: flange +0.25 m along X of S1
+    ranks = [["characterise", "calibrate", "acquire"].index(v.phase) for v in report.violations]
+    assert ranks == sorted(ranks)  # in the order the run would meet them
     summary = {p.name: p for p in report.phases}
     assert (summary["calibrate"].n_fields, summary["calibrate"].n_planned) == (3, 1)
     assert summary["characterise"].n_planned == len(geometry.characterisation_betas)
@@ -70,6 +72,8 @@ def test_unconfigured_limits_are_listed_and_speed_is_checked_when_requested(geom
     fast = dry_run(geometry, limits, [("acquire", demo_grid())], speed_m_s=0.5,
                    acceleration_m_s2=0.5)
     assert slow.ok and [v.kind for v in fast.violations] == ["speed"]
+    twice = dry_run(geometry, limits, [("acquire", demo_grid()[:3]), ("acquire", demo_grid())])
+    assert [(p.name, p.n_planned) for p in twice.phases] == [("acquire", 3), ("acquire#2", 28)]
 
 
 def test_the_previous_phase_last_pose_is_swept_into_the_next(geometry) -> None:
