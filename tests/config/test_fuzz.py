@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import yaml
@@ -12,7 +13,7 @@ from bsdf_instrument.config import load_bench, load_sequence
 from drivers.errors import ConfigurationError
 
 FIX = Path(__file__).parent / "fixtures"
-_SETTINGS = settings(max_examples=150, deadline=None,
+_SETTINGS = settings(max_examples=int(os.environ.get("FUZZ_EXAMPLES", "150")), deadline=None,
                      suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 _KEYS = st.sampled_from(["name", "phases", "acquire", "grid", "theta_i_deg", "fields", "sample",
@@ -24,8 +25,9 @@ _SCALARS = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6),
 _TREES = st.recursive(_SCALARS, lambda kids: st.one_of(
     st.lists(kids, max_size=5), st.dictionaries(_KEYS, kids, max_size=5)), max_leaves=30)
 
-_YAMLISH = st.text(alphabet=st.sampled_from(list("abc:-[]{},&*!|>'\"#\n\t 0123.e%@`?<")),
-                   max_size=120)
+_YAMLISH = st.one_of(
+    st.text(alphabet=st.sampled_from(list("abc:-[]{},&*!|>'\"#\n\t 0123.e%@`?<")), max_size=120),
+    st.text(max_size=60))
 
 
 def _check(load, path: Path) -> None:  # type: ignore[no-untyped-def]
