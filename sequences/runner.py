@@ -107,9 +107,11 @@ def build_twin(bench: Any, seed: int, clock: Clock | None) -> Any:
         from sim.twin import build_twin as twin_factory  # type: ignore[attr-defined]
     except ImportError:
         twin_factory = None
-    if twin_factory is not None:
+    takes_clock = twin_factory is not None and "clock" in inspect.signature(
+        twin_factory).parameters
+    if twin_factory is not None and (clock is None or takes_clock):
         kwargs: dict[str, Any] = {"seed": seed}
-        if clock is not None and "clock" in inspect.signature(twin_factory).parameters:
+        if clock is not None:
             kwargs["clock"] = clock
         return twin_factory(bench, **kwargs)
     from drivers.clock import ManualClock
