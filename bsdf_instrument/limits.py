@@ -25,7 +25,7 @@ import difflib
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -255,7 +255,7 @@ class _Reader:
     def __init__(self, file: str | None) -> None:
         self.file = file
 
-    def fail(self, field: str, value: object, message: str, hint: str | None = None) -> None:
+    def fail(self, field: str, value: object, message: str, hint: str | None = None) -> NoReturn:
         raise ConfigurationError(message, file=self.file, field=field, value=value,
                                  hint=hint or "see bsdf_instrument/docs/safety.md")
 
@@ -271,6 +271,13 @@ class _Reader:
                 self.fail(f"{path}.{key}", d[key], "unknown key", hint)
         return d
 
+    def req(self, d: Mapping[str, Any], key: str, path: str, *, positive: bool = False
+            ) -> float:
+        v = self.num(d, key, path, positive=positive, required=True)
+        if v is None:  # pragma: no cover - num() raises first
+            self.fail(f"{path}.{key}", None, "is required")
+        return v
+
     def num(self, d: Mapping[str, Any], key: str, path: str, *, positive: bool = False,
             required: bool = False) -> float | None:
         if key not in d or d[key] is None:
@@ -284,6 +291,10 @@ class _Reader:
             self.fail(f"{path}.{key}", v, f"must be > 0, got {v!r}")
         return float(v)
 
+    def vec3(self, v: Any, field: str) -> tuple[float, float, float]:
+        x, y, z = self.vec(v, field, 3)
+        return x, y, z
+
     def vec(self, v: Any, field: str, n: int = 3) -> tuple[float, ...]:
         ok = isinstance(v, Sequence) and not isinstance(v, str) and len(v) == n and all(
             not isinstance(x, bool) and isinstance(x, int | float) and math.isfinite(x) for x in v)
@@ -294,11 +305,11 @@ class _Reader:
     def box(self, v: Any, field: str) -> Box:
         if not isinstance(v, Mapping) or set(v) != {"min", "max"}:
             self.fail(field, v, "expected {min: [x, y, z], max: [x, y, z]}")
-        lo, hi = self.vec(v["min"], f"{field}.min"), self.vec(v["max"], f"{field}.max")
+        lo, hi = self.vec3(v["min"], f"{field}.min"), self.vec3(v["max"], f"{field}.max")
         if not all(a < b for a, b in zip(lo, hi, strict=True)):
             self.fail(field, v, f"min must be below max on every axis, got min {list(lo)} "
                                 f"max {list(hi)}")
-        return Box(lo, hi)  # type: ignore[arg-type]
+        return Box(lo, hi)
 
 
 def _parse(d: Mapping[str, Any], file: str | None) -> SafetyLimits:
@@ -314,9 +325,8 @@ def _parse(d: Mapping[str, Any], file: str | None) -> SafetyLimits:
             sph = ws["sphere_s1_m"]
             if not isinstance(sph, Mapping) or set(sph) != {"centre", "radius"}:
                 r.fail(f, sph, "expected {centre: [x, y, z], radius: r}")
-            radius = r.num(sph, "radius", f, positive=True, required=True)
-            kw["workspace_sphere_s1"] = Sphere(r.vec(sph["centre"], f"{f}.centre"),  # type: ignore[arg-type]
-                                               radius)  # type: ignore[arg-type]
+            radius = r.req(sph, "radius", f, positive=True)
+            kw["workspace_sphere_s1"] = Sphere(r.vec3(sph["centre"], f"{f}.centre"), radius)
     if "sample" in top:
         s = r.section(top["sample"], "sample")
         shape = s.get("shape", "disc")
@@ -325,20 +335,20 @@ def _parse(d: Mapping[str, Any], file: str | None) -> SafetyLimits:
         if shape == "disc":
             if "size_m" in s:
                 r.fail("limits.sample.size_m", s["size_m"], "a disc takes diameter_m, not size_m")
-            dia = r.num(s, "diameter_m", "limits.sample", positive=True, required=True)
-            size = (dia, dia)
+            dia = r.req(s, "diameter_m", "limits.sample", positive=True)
+            size: tuple[float, float] = (dia, dia)
         else:
             if "diameter_m" in s:
                 r.fail("limits.sample.diameter_m", s["diameter_m"],
                        "a rectangle takes size_m: [x, y], not diameter_m")
             if "size_m" not in s:
                 r.fail("limits.sample.size_m", None, "is required for a rectangle")
-            size = r.vec(s["size_m"], "limits.sample.size_m", 2)
+            w, h = r.vec(s["size_m"], "limits.sample.size_m", 2)
+            size = (w, h)
             if min(size) <= 0:
                 r.fail("limits.sample.size_m", s["size_m"], "sides must be > 0")
         box = r.box(s["box_s0_m"], "limits.sample.box_s0_m") if "box_s0_m" in s else None
-        kw["sample"] = SampleEnvelope(shape, size, box,  # type: ignore[arg-type]
-                                      r.num(s, "floor_z_s0_m", "limits.sample"))
+        kw["sample"] = SampleEnvelope(shape, size, box, r.num(s, "floor_z_s0_m", "limits.sample"))
     if "speed" in top:
         sp = r.section(top["speed"], "speed")
         kw["max_tool_speed_m_s"] = r.num(sp, "max_tool_speed_m_s", "limits.speed", positive=True)
@@ -365,19 +375,18 @@ def _parse(d: Mapping[str, Any], file: str | None) -> SafetyLimits:
     if "keep_out" in top:
         k = r.section(top["keep_out"], "keep_out")
         p = "limits.keep_out"
-        inner = r.num(k, "arm_inner_radius_m", p, required=True)
-        outer = r.num(k, "arm_outer_radius_m", p, positive=True, required=True)
-        assert inner is not None and outer is not None
+        inner = r.req(k, "arm_inner_radius_m", p)
+        outer = r.req(k, "arm_outer_radius_m", p, positive=True)
         if not 0 <= inner < outer:
             r.fail(f"{p}.arm_inner_radius_m", inner,
                    f"must be >= 0 and below arm_outer_radius_m ({outer})")
-        clearance = r.num(k, "clearance_m", p, positive=True, required=True)
+        clearance = r.req(k, "clearance_m", p, positive=True)
         radii = {}
         for name in ("flange_radius_m", "tool_radius_m"):
             radii[name] = r.num(k, name, p) or 0.0
             if radii[name] < 0:
                 r.fail(f"{p}.{name}", radii[name], "must be >= 0")
-        kw["keep_out"] = KeepOut(inner, outer, clearance,  # type: ignore[arg-type]
+        kw["keep_out"] = KeepOut(inner, outer, clearance,
                                  r.num(k, "arm_axial_offset_m", p) or 0.0, **radii)
     return SafetyLimits(**kw)
 

@@ -233,3 +233,16 @@ def test_from_dict_hints_a_misspelt_key_and_round_trips() -> None:
     assert SafetyLimits.from_dict(limits.to_dict()) == limits
     assert limits.max_correction_rotation_rad == pytest.approx(600 * ARCSEC)
     assert SafetyLimits.from_dict(None).unchecked()[0] == "workspace"
+
+
+def test_rectangle_extent_is_that_of_its_corners() -> None:
+    limits = SafetyLimits.from_dict({"sample": {"shape": "rectangle", "size_m": [0.06, 0.02],
+                                                "floor_z_s0_m": 0.0}})
+    R = Rotation.random(30, random_state=np.random.default_rng(5)).as_matrix()
+    corners = np.array([[sx * 0.03, sy * 0.01, 0] for sx in (-1, 1) for sy in (-1, 1)])
+    expect = np.abs(np.einsum("nij,pj->npi", R, corners)).max(1)
+    np.testing.assert_allclose(limits.sample.half_extent_s0(R), expect, atol=1e-15)
+    o = np.tile([0.0, 0.0, 0.025], (30, 1))
+    found = check_pose(limits, np.broadcast_to(np.eye(3), R.shape), np.zeros((30, 3)), R, o,
+                       index=np.arange(30))
+    assert [v.index for v in found] == list(np.flatnonzero(expect[:, 2] > 0.025))
