@@ -159,9 +159,12 @@ def run_logging(
     run_id: str,
     *,
     console: IO[str] | None = sys.stderr,
-    console_level: int = logging.INFO,
+    console_level: int = logging.WARNING,
 ) -> Iterator[Path]:
     """Log to ``run_dir/log.jsonl`` (appending, so a resumed run continues the same file).
+
+    Everything goes to the file; the console gets warnings and errors only (a person watches
+    the progress bars and the closing summary; ``grep`` the JSON lines for the rest).
 
     The handlers are added to the root logger for the duration of the block and removed (and the
     file closed) afterwards; ``run_id`` is bound in the context meanwhile.
