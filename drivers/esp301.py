@@ -32,7 +32,7 @@ import contextlib
 import math
 import re
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 from pyvisa import constants as visa_constants
 
@@ -49,7 +49,7 @@ from drivers.errors import (
 )
 from drivers.interfaces import Identity, InstrumentStatus, RotationStage
 from drivers.registry import DriverFactoryMixin
-from drivers.transport import VisaTransport
+from drivers.transport import TextLink, VisaTransport, parse_number
 
 TERMINATION = "\r"
 UNITS_DEGREES = 7
@@ -68,20 +68,6 @@ FOLLOWING_ERROR = 3
 MAX_ERROR_READS = 32
 
 _TB_RE = re.compile(r"^\s*(\d+)\s*,\s*([^,]*?)\s*,\s*(.*?)\s*$")
-_NUMBER_RE = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?$")
-
-
-class TextLink(Protocol):
-    """What the driver needs from its wire (VisaTransport, or a scripted fake in tests)."""
-
-    def open(self) -> None: ...
-
-    def close(self) -> None: ...
-
-    def write(self, command: str) -> None: ...
-
-    def query(self, command: str, *, timeout_s: float | None = None) -> str: ...
-
 
 @dataclass(frozen=True)
 class ControllerError:
@@ -105,17 +91,6 @@ def parse_error_reply(reply: str) -> ControllerError:
     if not m:
         raise ValueError(f"not a TB? reply: {reply!r}")
     return ControllerError(int(m.group(1)), m.group(2), m.group(3))
-
-
-def parse_number(reply: str) -> float:
-    """A finite decimal number, or ValueError (no 'nan', 'inf', hex, or empty)."""
-    text = reply.strip()
-    if not _NUMBER_RE.match(text):
-        raise ValueError(f"not a number: {reply!r}")
-    value = float(text)
-    if not math.isfinite(value):
-        raise ValueError(f"not finite: {reply!r}")
-    return value
 
 
 class ESP301Stage(DriverFactoryMixin, RotationStage):

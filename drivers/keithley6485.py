@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
-from typing import Any, ClassVar, Literal, Protocol
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
@@ -38,7 +38,7 @@ from drivers.errors import (
 )
 from drivers.interfaces import Identity, InstrumentStatus, Radiometer, RadiometerReading
 from drivers.registry import DriverFactoryMixin
-from drivers.transport import VisaTransport
+from drivers.transport import TextLink, VisaTransport, parse_number
 
 #: the eight current ranges of the 6485/6487, amperes (2 nA ... 20 mA)
 RANGES_A: tuple[float, ...] = (2e-9, 2e-8, 2e-7, 2e-6, 2e-5, 2e-4, 2e-3, 2e-2)
@@ -50,20 +50,6 @@ MAX_ERROR_READS = 16
 OverflowPolicy = Literal["raise", "range_up", "return"]
 
 _ERR_RE = re.compile(r'^\s*([+-]?\d+)\s*,\s*"(.*)"\s*$')
-_NUMBER_RE = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?$")
-
-
-class TextLink(Protocol):
-    """What the driver needs from its wire (VisaTransport, or a scripted fake in tests)."""
-
-    def open(self) -> None: ...
-
-    def close(self) -> None: ...
-
-    def write(self, command: str) -> None: ...
-
-    def query(self, command: str, *, timeout_s: float | None = None) -> str: ...
-
 
 @dataclass(frozen=True)
 class Sample:
@@ -82,13 +68,6 @@ class Sample:
         return abs(self.current) >= INVALID * 0.9995
 
 
-def _number(text: str) -> float:
-    t = text.strip()
-    if not _NUMBER_RE.match(t):
-        raise ValueError(f"not a number: {text!r}")
-    return float(t)
-
-
 def parse_readings(reply: str, expected: int) -> list[Sample]:
     """Split a ``READ?`` reply into samples; ValueError unless exactly ``expected`` are there."""
     fields = reply.strip().split(",")
@@ -100,10 +79,10 @@ def parse_readings(reply: str, expected: int) -> list[Sample]:
         reading = reading.strip()
         if not reading.endswith("A"):
             raise ValueError(f"reading {reading!r} has no unit suffix A")
-        status = _number(stat)
+        status = parse_number(stat)
         if status != int(status) or not 0 <= status < 65536:
             raise ValueError(f"status {stat!r} is not a 16-bit word")
-        samples.append(Sample(_number(reading[:-1]), _number(stamp), int(status)))
+        samples.append(Sample(parse_number(reading[:-1]), parse_number(stamp), int(status)))
     return samples
 
 
@@ -361,7 +340,7 @@ class Keithley6485(DriverFactoryMixin, Radiometer):
     def _query_line_frequency(self) -> float:
         reply = self._link.query("SYST:LFR?")
         try:
-            value = _number(reply)
+            value = parse_number(reply)
         except ValueError:
             value = -1.0
         if value not in (50.0, 60.0):

@@ -13,9 +13,11 @@ The same driver code runs against real hardware (``@py`` or NI-VISA), the packag
 from __future__ import annotations
 
 import contextlib
+import math
+import re
 import threading
 from collections.abc import Iterator
-from typing import Any
+from typing import Any, Protocol
 
 import pyvisa
 import pyvisa.constants
@@ -24,6 +26,37 @@ from pyvisa.errors import VisaIOError
 from drivers.errors import InstrumentTimeout, ProtocolError, TransportError
 
 DEFAULT_MAX_REPLY_BYTES = 64 * 1024
+
+_NUMBER_RE = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?$")
+
+
+class TextLink(Protocol):
+    """What a text-protocol driver needs from its wire: a VisaTransport, or a scripted fake."""
+
+    def open(self) -> None: ...
+
+    def close(self) -> None: ...
+
+    def write(self, command: str) -> None: ...
+
+    def read(self) -> str: ...
+
+    def query(self, command: str, *, timeout_s: float | None = None) -> str: ...
+
+
+def parse_number(reply: str) -> float:
+    """A finite decimal number from an instrument reply, else ValueError.
+
+    Stricter than ``float()``: no 'nan', 'inf', hex, underscores or empty strings, which an
+    instrument never sends and a corrupted reply might.
+    """
+    text = reply.strip()
+    if not _NUMBER_RE.match(text):
+        raise ValueError(f"not a number: {reply!r}")
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"not finite: {reply!r}")
+    return value
 
 _rm_lock = threading.Lock()
 _default_rms: dict[str, pyvisa.ResourceManager] = {}

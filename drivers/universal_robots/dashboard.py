@@ -18,9 +18,9 @@ from __future__ import annotations
 
 import re
 from enum import IntEnum
-from typing import Protocol
 
 from drivers.errors import InstrumentFault, ProtocolError
+from drivers.transport import TextLink
 
 BANNER = "Connected: Universal Robots Dashboard Server"
 MAX_REPLY_CHARS = 512
@@ -75,14 +75,6 @@ def robot_mode_name(value: int) -> str:
         return RobotMode(value).name
     except ValueError:
         return f"ROBOT_MODE_{value}"
-
-
-class TextLink(Protocol):
-    """What :class:`DashboardClient` needs: a VisaTransport or a test fake."""
-
-    def query(self, command: str, *, timeout_s: float | None = None) -> str: ...
-
-    def read(self) -> str: ...
 
 
 _VERSION = re.compile(r"^URSoftware\s+(?P<version>\d+(?:\.\d+)*)(?:\s.*)?$")
