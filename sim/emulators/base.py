@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import socket
 import threading
+import time
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
@@ -180,6 +181,11 @@ class EmulatorServer:
             self._drop(conn)
 
     def _refuse(self, conn: socket.socket) -> None:
+        if self._previous_client_gone():
+            with self._clients_lock:
+                self._clients.add(conn)
+            self._run_client(conn)
+            return
         try:
             self.refuse_client(conn)
         except OSError:
@@ -187,6 +193,20 @@ class EmulatorServer:
         finally:
             with contextlib.suppress(OSError):
                 conn.close()
+
+    def _previous_client_gone(self, wait_s: float = 0.2) -> bool:
+        """True if the client holding the one-client slot closed it just now.
+
+        A client that reconnects right after closing races the server thread noticing the
+        close; a real server sees the FIN first in practice. Polls (wall time) for ``wait_s``.
+        """
+        end = time.monotonic() + wait_s
+        while time.monotonic() < end:
+            with self._clients_lock:
+                if not self._clients:
+                    return True
+            time.sleep(0.005)
+        return False
 
     def _drop(self, conn: socket.socket) -> None:
         with self._clients_lock:

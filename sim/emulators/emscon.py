@@ -35,7 +35,6 @@ import math
 import select
 import socket
 import struct
-import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
@@ -267,11 +266,6 @@ class EmsconEmulator(EmulatorServer):
 
     def refuse_client(self, conn: socket.socket) -> None:
         """Second client: ES_RS_MultiConnectionsNotAllowed, then close (see module doc)."""
-        if self._previous_client_gone():
-            with self._clients_lock:
-                self._clients.add(conn)
-            self._run_client(conn)
-            return
         status = ResultStatus.MULTI_CONNECTIONS_NOT_ALLOWED
         conn.settimeout(0.05)
         conn.sendall(codec.pack_error_response(Command.UNKNOWN, status))
@@ -293,20 +287,6 @@ class EmsconEmulator(EmulatorServer):
                 rest = conn.recv(size - codec.HEADER.size, socket.MSG_WAITALL)
                 command = struct.unpack_from("<I", rest)[0] if len(rest) >= 4 else 0
                 conn.sendall(codec.pack_reply(command, status))
-
-    def _previous_client_gone(self, wait_s: float = 0.2) -> bool:
-        """True if the client holding the connection closed it just now.
-
-        A client that reconnects right after closing races the server thread noticing the
-        close; a real server sees the FIN first in practice. Polls (wall time) for ``wait_s``.
-        """
-        end = time.monotonic() + wait_s
-        while time.monotonic() < end:
-            with self._clients_lock:
-                if not self._clients:
-                    return True
-            time.sleep(0.005)
-        return False
 
     # -- dispatch ---------------------------------------------------------------------------
     def _dispatch(self, conn: socket.socket, req: CommandRequest) -> None:
