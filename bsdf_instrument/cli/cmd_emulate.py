@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import threading
 
@@ -37,6 +38,10 @@ def run(args: argparse.Namespace) -> int:
 
         models = rehearsal_models(twin_from_profile(args.twin, seed=args.seed))
     emus = start_emulators(host=args.host, ports=ports, models=models)
+    stop = threading.Event()
+    # SIGTERM (service managers, `kill`) and SIGINT both end the emulators cleanly; a shell that
+    # starts us in the background ignores SIGINT, so TERM is the reliable one there.
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
         if args.json:
             print(json.dumps(emus.addresses), flush=True)
@@ -44,7 +49,8 @@ def run(args: argparse.Namespace) -> int:
             for role, addr in emus.addresses.items():
                 print(f"{role:<11} {addr}", flush=True)
             print("emulators running; Ctrl-C stops them", file=sys.stderr, flush=True)
-        threading.Event().wait()
+        while not stop.wait(0.2):
+            pass
     except KeyboardInterrupt:
         pass
     finally:
