@@ -1,17 +1,32 @@
-"""A progress bar per phase on stderr, with an ETA from the wall-clock rate so far.
+"""A progress bar per phase on stderr, with an ETA.
 
-On a terminal the bar redraws in place; elsewhere (pipes, CI, tests) it prints one plain line at
-each tenth of the way so logs stay readable. The ETA uses real elapsed time, not the bench clock:
-on the twin (virtual time) it predicts how long the computer will take, which is what a person
-waiting wants to know.
+The ETA, when the phase gives a forecast (:meth:`ProgressBar.set_forecast`: the time model's
+predicted duration of each remaining point, in visiting order, and the bench clock), is the
+predicted remaining duration scaled by measured / predicted elapsed time of the points done so far
+in this session — the time model says which points are long, the measurement corrects its bias.
+Both are in the *bench's* time: on the twin that is virtual time (the bar says "twin time"), what
+the real bench would take, not how long the computer needs. Without a forecast the ETA is the
+wall-clock rate so far.
+
+On a terminal the bar redraws in place, at most every :data:`REDRAW_INTERVAL_S` of wall time (a
+redraw costs a write and a flush; an acquisition of 100 000 fast points must not pay them each);
+elsewhere (pipes, CI, tests) it prints one plain line at each tenth of the way so logs stay
+readable.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from collections.abc import Callable
 from typing import IO
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+#: shortest wall time between two in-place redraws on a terminal (s)
+REDRAW_INTERVAL_S = 0.1
 
 
 def format_duration(seconds: float) -> str:
@@ -20,6 +35,29 @@ def format_duration(seconds: float) -> str:
     h, rem = divmod(s, 3600)
     m, sec = divmod(rem, 60)
     return f"{h}:{m:02d}:{sec:02d}" if h else f"{m}:{sec:02d}"
+
+
+class _Forecast:
+    """Predicted per-point durations (cumulated) and the clock they are compared with."""
+
+    def __init__(self, point_s: ArrayLike, now: Callable[[], float], label: str) -> None:
+        p = np.asarray(point_s, float).reshape(-1)
+        if not np.all(np.isfinite(p)) or np.any(p < 0):
+            raise ValueError("forecast durations must be finite and >= 0")
+        self.cumulative = np.concatenate([[0.0], np.cumsum(p)])
+        self.now = now
+        self.start = now()
+        self.label = label
+
+    def eta_s(self, steps: int) -> float:
+        """Remaining seconds after ``steps`` forecast points, corrected by measured/predicted."""
+        k = min(max(steps, 0), self.cumulative.size - 1)
+        remaining = float(self.cumulative[-1] - self.cumulative[k])
+        predicted = float(self.cumulative[k])
+        measured = self.now() - self.start
+        if k > 0 and predicted > 0 and measured > 0 and math.isfinite(measured):
+            remaining *= measured / predicted
+        return remaining
 
 
 class ProgressBar:
@@ -44,14 +82,29 @@ class ProgressBar:
         self._start_done = int(done)
         self.done = int(done)
         self._last_decile = -1
+        self._last_draw = -math.inf
         isatty = getattr(stream, "isatty", None)
         self._tty = bool(isatty and isatty())
         self._closed = False
+        self._forecast: _Forecast | None = None
+        self._draw()
+
+    def set_forecast(self, point_s: ArrayLike, now: Callable[[], float],
+                     label: str = "bench time") -> None:
+        """Base the ETA on a time model: ``point_s`` the predicted seconds of each point still to
+        do, in the order they will be done, ``now`` the bench clock, ``label`` the name of that
+        time ("bench time", "twin time") shown next to the ETA."""
+        self._forecast = _Forecast(point_s, now, label)
+        self._start_done = self.done
+        self._last_draw = -math.inf
         self._draw()
 
     def eta_s(self) -> float | None:
-        """Seconds left at the rate seen in this session, None before the first step."""
+        """Seconds left: from the forecast if one is set (see the module text), else at the
+        wall-clock rate seen in this session (None before the first step)."""
         steps = self.done - self._start_done
+        if self._forecast is not None:
+            return self._forecast.eta_s(steps)
         if steps <= 0:
             return None
         rate = (self._now() - self._start) / steps
@@ -63,6 +116,8 @@ class ProgressBar:
         bar = "#" * filled + "-" * (self.width - filled)
         eta = self.eta_s()
         eta_text = "ETA --:--" if eta is None else f"ETA {format_duration(eta)}"
+        if self._forecast is not None:
+            eta_text += f" ({self._forecast.label})"
         return f"[{self.label}] |{bar}| {self.done}/{self.total} {100 * frac:3.0f}% {eta_text}"
 
     def advance(self, n: int = 1) -> None:
@@ -73,6 +128,10 @@ class ProgressBar:
         if self.stream is None:
             return
         if self._tty:
+            wall = time.monotonic()
+            if self.done < self.total and wall - self._last_draw < REDRAW_INTERVAL_S:
+                return
+            self._last_draw = wall
             self.stream.write("\r" + self.text())
             self.stream.flush()
             return

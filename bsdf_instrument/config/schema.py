@@ -405,6 +405,23 @@ def _check_optics(v: dict[str, Any], path: PathKey, ctx: Context) -> None:
 
 _DEFAULT_BETAS = [10.0, 30.0, 50.0, 70.0, 90.0, 110.0, 130.0, 150.0, 170.0]
 
+#: per-instrument fault policy (docs/reliability.md); what is not given takes the default
+FAULTS = Struct({
+    "beam_break_retries": Field(Num("", 0, 20, integer=True), "tracker: re-measurements after "
+                                "a beam break before pausing for the operator", default=3),
+    "reconnect_attempts": Field(Num("", 0, 20, integer=True), "reconnections after a dropped "
+                                "connection or a timeout before faulting", default=3),
+    "reconnect_backoff_s": Field(ListOf(Num("s", 0, 600), 1), "waits before the reconnection "
+                                 "attempts (the last repeats)", default=[1.0, 2.0, 4.0]),
+    "call_timeout_s": Field(Num("s", 0, 3600, lo_open=True), "longest wait for one reply; a "
+                            "slower reply is a timeout (moves: the driver's own motion timeout)",
+                            default=10.0),
+    "overflow": Field(Text(("range_up", "fault")), "radiometer overflow: next range up and "
+                      "read again, or fault", default="range_up"),
+    "protective_stop": Field(Text(("pause", "fault")), "robot protective/emergency stop: "
+                             "safing then pause for the operator, or fault", default="pause"),
+})
+
 BENCH = Struct({
     "name": Field(Text(), "bench name (default: the file name without extension)"),
     "extends": Field(Text(what="path"), "bench file whose sections this file inherits (relative "
@@ -418,6 +435,8 @@ BENCH = Struct({
                         "package.module:Class", True),
         "address": Field(Text(), "VISA resource or twin:// address", default=""),
         "options": Field(Free(), "driver-specific keyword options", default={}),
+        "faults": Field(FAULTS, "fault policy of this instrument (sequences/faults.py)",
+                        default={}),
     }), "role", keys=ROLES), "instrument role -> driver and address", default={}),
     "geometry": Field(Struct({
         "s0_in_tracker": _pose("S0 in the tracker frame T (approximate: used to point the beam)"),
@@ -539,6 +558,10 @@ SEQUENCE = Struct({
                                  default="this"),
             "compensation": Field(Text(("nearest", "idw")), "compensation lookup",
                                   default="nearest"),
+            "order": Field(Text(("motion", "file")),
+                           "field visiting order: motion (group fields sharing a sample pose, "
+                           "sweep β, shortest tour on the bench time model) or file; points "
+                           "keep their file index either way", default="motion"),
             "reference": Field(_SAMPLES, "source reference S_src", default={"samples": 10}),
             "dark": Field(_SAMPLES, "dark reading", default={"samples": 10}),
         }, check=_check_fields_or_grid),

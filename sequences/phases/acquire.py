@@ -15,11 +15,22 @@
 
 A resumed run skips the indices already stored (``store.done_indices``) and measures a fresh
 reference and dark first: after an interruption the source may have drifted.
+
+Visiting order (``order: motion``, the default): the fields still to measure are ordered by
+:func:`bsdf_instrument.ordering.order_fields` on their commanded flange poses with the bench time
+model (the twin's own, :func:`sim.twin.timing.time_model`, on the twin; the default model
+otherwise), with the phase's ``samples`` and ``nplc``. ``order: file`` keeps the file order.
+Either way a point is stored under its *file* index (``field_index``), so resume, exports and
+reports do not depend on the order; a resumed run orders only the remaining fields. The progress
+bar's ETA is the time model's prediction of the ordered remaining points, corrected by the
+measured/predicted time so far (bench time; virtual on the twin).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import time
 from typing import Any
 
 import numpy as np
@@ -31,8 +42,15 @@ from bsdf_instrument.error_model import (
     characterisation_error,
     lambertian_relative_error,
 )
-from bsdf_instrument.planning import plan_fields
+from bsdf_instrument.ordering import order_fields
+from bsdf_instrument.planning import FieldPlan, plan_fields
 from bsdf_instrument.rotations import geodesic_angle
+from bsdf_instrument.timing import (
+    DEFAULT_TIME_MODEL,
+    BenchTimeModel,
+    robot_move_time,
+    stage_move_time,
+)
 from bsdf_instrument.units import ARCSEC
 from drivers.errors import CalibrationError, ConfigurationError
 from sequences import logs
@@ -120,6 +138,60 @@ def neighbour_error_rad(table: Any, fields: np.ndarray) -> tuple[np.ndarray, flo
     return rate * dist, rate
 
 
+def time_model_for(ctx: RunContext, samples: int, nplc: float) -> BenchTimeModel:
+    """The bench time model with this phase's readings: the twin's own on the twin, else the
+    default model (a bench file cannot state its speeds yet)."""
+    params = getattr(ctx.twin, "params", None)
+    if params is not None:
+        from sim.twin.params import TwinParams
+
+        if isinstance(params, TwinParams):
+            from sim.twin.timing import time_model
+
+            return time_model(params, samples=samples, nplc=nplc)
+    return dataclasses.replace(DEFAULT_TIME_MODEL, radiometer_samples=int(samples),
+                               radiometer_nplc=float(nplc))
+
+
+def subplan(plan: FieldPlan, idx: np.ndarray) -> FieldPlan:
+    """The plan of the fields ``idx`` only (in that order)."""
+    ci = None if plan.correction_index is None else plan.correction_index[idx]
+    return FieldPlan(plan.fields[idx], plan.alpha[idx], plan.beta[idx], plan.s3_rotation_s0[idx],
+                     plan.s3_origin_s0[idx], plan.command_rotation_s0[idx],
+                     plan.command_origin_s0[idx], plan.flange_rotation_s1[idx],
+                     plan.flange_translation_s1[idx], ci)
+
+
+def phase_point_times(plan: FieldPlan, order: np.ndarray, model: BenchTimeModel,
+                      start: tuple[np.ndarray, np.ndarray, float] | None = None) -> np.ndarray:
+    """Predicted seconds of each point visited in ``order`` as this phase moves: the robot move,
+    *then* the stage move (the phase does not overlap them), then the reading. The first point
+    moves from ``start`` (flange rotation, translation, β), or is taken as reached."""
+    idx = np.asarray(order, dtype=np.int64)
+    if idx.size == 0:
+        return np.zeros(0)
+    R, t, b = plan.flange_rotation_s1[idx], plan.flange_translation_s1[idx], plan.beta[idx]
+    if start is not None:
+        R = np.concatenate([start[0][None], R])
+        t = np.concatenate([start[1][None], t])
+        b = np.concatenate([[start[2]], b])
+    robot = np.asarray(robot_move_time(R[:-1], t[:-1], R[1:], t[1:], model), float)
+    stage = np.asarray(stage_move_time(b[:-1], b[1:], model), float)
+    moves = robot + stage
+    if start is None:
+        moves = np.concatenate([[0.0], moves])
+    return moves + model.read_s
+
+
+def visiting_order(plan: FieldPlan, todo: list[int], model: BenchTimeModel,
+                   method: str) -> np.ndarray:
+    """File indices of the fields still to measure, in the order to visit them."""
+    todo_idx = np.asarray(todo, dtype=np.int64)
+    if todo_idx.size < 2:
+        return todo_idx
+    return todo_idx[order_fields(subplan(plan, todo_idx), model, method=method)]
+
+
 def _range(params: dict[str, Any]) -> float | None:
     r = params.get("range_a", "auto")
     return None if r in (None, "auto") else float(r)
@@ -169,11 +241,23 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
     radiometer = ctx.instrument("radiometer")
     radiometer.configure(range_a=_range(params), nplc=float(params.get("nplc", 1.0)))
     radiometer.zero_correct()
-    ref = reference_and_dark(ctx, phase) if todo else {}
     samples = int(params.get("samples", 5))
+    method = str(params.get("order", "motion"))
+    model = time_model_for(ctx, samples, float(params.get("nplc", 1.0)))
+    visit = visiting_order(plan, todo, model, method)
+    park = park_pose(ctx)
+    forecast = phase_point_times(plan, visit, model, (park.rotation, park.origin, 0.0))
+    file_s = phase_point_times(plan, np.asarray(todo, dtype=np.int64), model,
+                               (park.rotation, park.origin, 0.0))
+    ctx.log.info("acquisition_order", method=method, fields=int(visit.size),
+                 predicted_s=float(forecast.sum()), file_order_predicted_s=float(file_s.sum()))
+    ref = reference_and_dark(ctx, phase) if todo else {}
     twin = ctx.twin
     bar = ctx.progress(phase.key, len(fields), len(done))
-    for i in todo:
+    bar.set_forecast(forecast, ctx.clock.monotonic,
+                     "twin time" if twin is not None else "bench time")
+    loop_start = time.perf_counter()
+    for i in visit.tolist():
         with logs.bound(field=i):
             move_robot(ctx, *plan.pose(i))
             beta = move_stage(ctx, float(plan.beta[i]))
@@ -198,6 +282,7 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
         ctx.summary["points"][phase.key] += 1
         bar.advance()
     bar.close()
+    ctx.summary.setdefault("acquire_loop_wall_s", {})[phase.key] = time.perf_counter() - loop_start
     ctx.summary["bsdf_vs_true"] = compare_with_truth(ctx.store.points(phase=phase.key))
     ctx.log.info("acquired", points=ctx.summary["points"][phase.key], planned=len(fields))
 

@@ -1,35 +1,121 @@
 """The twin's time model: how long motions and measurements take (seconds of the twin's clock).
 
-Deliberately simple and separate, so a finer performance model can replace these functions:
-robot moves at a wrist angular speed or a tool linear speed (the slower wins) and settles; the
-stage turns at constant speed and settles; a radiometer reading integrates NPLC line cycles; a
-tracker measurement takes a fixed time.
+There is one time model in the project, :class:`bsdf_instrument.timing.BenchTimeModel`; the twin
+builds it from its own named parameters (:func:`time_model`) so the ordering and the ETA predict
+exactly what the twin's clock will show. The mapping:
+
+=================================  ==========================================================
+BenchTimeModel                     twin parameter
+=================================  ==========================================================
+``robot_angular_speed_rad_s``      ``robot.angular_speed_deg_s`` (in rad/s)
+``robot_linear_speed_m_s``         ``robot.linear_speed_m_s``
+``robot_settle_s``                 ``robot.settle_s``
+``stage_speed_rad_s``              ``detector.speed_deg_s`` (in rad/s)
+``stage_settle_s``                 ``detector.settle_s``
+``line_frequency_hz``              ``radiometer.line_frequency_hz``
+``radiometer_overhead_s``          ``radiometer.overhead_s`` × samples (the twin pays it per
+                                   sample: n · (NPLC / f + overhead))
+``tracker_measure_s``              ``tracker.measure_time_s`` × SMRs measured
+accelerations                      the time model's defaults (the twin has no acceleration
+                                   parameters): moves are trapezoidal profiles
+=================================  ==========================================================
+
+The per-call helpers below (used by the twin's back ends) cache the model per parameter group,
+so a move costs a dictionary look-up and a few scalar operations.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
+from functools import lru_cache
+
 import numpy as np
 from numpy.typing import ArrayLike
 
-from sim.twin.params import DetectorParams, RadiometerParams, RobotParams, TrackerParams
+from bsdf_instrument.timing import (
+    DEFAULT_TIME_MODEL,
+    BenchTimeModel,
+    robot_time_for,
+    stage_move_time,
+)
+from drivers.errors import ConfigurationError
+from sim.twin.params import (
+    DetectorParams,
+    RadiometerParams,
+    RobotParams,
+    TrackerParams,
+    TwinParams,
+)
+
+
+def _positive(value: float, name: str) -> float:
+    if not (math.isfinite(value) and value > 0):
+        raise ConfigurationError("must be > 0 for the twin's time model", field=name,
+                                 value=value, hint="give a positive speed or frequency")
+    return float(value)
+
+
+@lru_cache(maxsize=64)
+def _robot_model(p: RobotParams) -> BenchTimeModel:
+    return dataclasses.replace(
+        DEFAULT_TIME_MODEL,
+        robot_angular_speed_rad_s=math.radians(_positive(p.angular_speed_deg_s,
+                                                         "robot.angular_speed_deg_s")),
+        robot_linear_speed_m_s=_positive(p.linear_speed_m_s, "robot.linear_speed_m_s"),
+        robot_settle_s=float(p.settle_s),
+    )
+
+
+@lru_cache(maxsize=64)
+def _stage_model(p: DetectorParams) -> BenchTimeModel:
+    return dataclasses.replace(
+        DEFAULT_TIME_MODEL,
+        stage_speed_rad_s=math.radians(_positive(p.speed_deg_s, "detector.speed_deg_s")),
+        stage_settle_s=float(p.settle_s),
+    )
+
+
+@lru_cache(maxsize=256)
+def _read_model(p: RadiometerParams, n: int, nplc: float) -> BenchTimeModel:
+    return dataclasses.replace(
+        DEFAULT_TIME_MODEL, radiometer_samples=int(n), radiometer_nplc=float(nplc),
+        line_frequency_hz=_positive(p.line_frequency_hz, "radiometer.line_frequency_hz"),
+        radiometer_overhead_s=float(n) * float(p.overhead_s),
+    )
+
+
+def time_model(params: TwinParams, *, samples: int = 5, nplc: float = 1.0,
+               track_after_robot_move: bool = False, smrs: int = 1) -> BenchTimeModel:
+    """The bench time model of this twin for readings of ``samples`` × ``nplc`` (see the table
+    above); ``smrs`` SMRs make one S3 measurement when ``track_after_robot_move``."""
+    robot, stage = _robot_model(params.robot), _stage_model(params.detector)
+    read = _read_model(params.radiometer, int(samples), float(nplc))
+    return dataclasses.replace(
+        read,
+        robot_angular_speed_rad_s=robot.robot_angular_speed_rad_s,
+        robot_linear_speed_m_s=robot.robot_linear_speed_m_s,
+        robot_settle_s=robot.robot_settle_s,
+        stage_speed_rad_s=stage.stage_speed_rad_s, stage_settle_s=stage.stage_settle_s,
+        tracker_measure_s=tracker_measure_s(params.tracker, smrs),
+        track_after_robot_move=bool(track_after_robot_move),
+    )
 
 
 def robot_move_s(p: RobotParams, angle_rad: ArrayLike, distance_m: ArrayLike) -> np.ndarray:
-    """Move time: max(angle / angular speed, distance / linear speed) + settle."""
-    t_rot = np.asarray(angle_rad, float) / np.radians(p.angular_speed_deg_s)
-    t_lin = np.asarray(distance_m, float) / p.linear_speed_m_s
-    return np.maximum(t_rot, t_lin) + p.settle_s
+    """Move time: the slower trapezoidal profile (reorientation, translation) + settle; 0 for a
+    null move."""
+    return robot_time_for(angle_rad, distance_m, _robot_model(p))
 
 
 def stage_move_s(p: DetectorParams, delta_rad: ArrayLike) -> np.ndarray:
-    """Stage time: |Δβ| / speed + settle (no settle for a null move)."""
-    d = np.abs(np.asarray(delta_rad, float))
-    return np.where(d > 0, d / np.radians(p.speed_deg_s) + p.settle_s, 0.0)
+    """Stage time: trapezoidal profile over |Δβ| + settle (0 for a null move)."""
+    return stage_move_time(0.0, delta_rad, _stage_model(p))
 
 
 def radiometer_read_s(p: RadiometerParams, n: int, nplc: float) -> float:
     """n readings of NPLC line cycles each, plus the per-reading overhead."""
-    return float(n * (nplc / p.line_frequency_hz + p.overhead_s))
+    return float(_read_model(p, int(n), float(nplc)).read_s)
 
 
 def tracker_measure_s(p: TrackerParams, n_points: int = 1) -> float:
