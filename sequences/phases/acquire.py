@@ -256,25 +256,28 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
     bar = ctx.progress(phase.key, len(fields), len(done))
     bar.set_forecast(forecast, ctx.clock.monotonic,
                      "twin time" if twin is not None else "bench time")
+    # per-field values as Python floats once: indexing numpy arrays per point costs more
+    angles, betas = fields.tolist(), plan.beta.tolist()
+    controls, rel_angles = control.tolist(), rel_angle.tolist()
     loop_start = time.perf_counter()
     for i in visit.tolist():
+        th_i, ph_i, th_s, ph_s = angles[i]
         with logs.bound(field=i):
             move_robot(ctx, *plan.pose(i))
-            beta = move_stage(ctx, float(plan.beta[i]))
+            beta = move_stage(ctx, betas[i])
             mean, sem, n, t = _read(ctx, samples)
             s_scat = mean - ref["s_dark"]
             s_scat_std = math.hypot(sem, ref["s_dark_std"])
             value, std = bsdf_uncertainty(s_scat, s_scat_std, ref["s_src"], ref["s_src_std"],
-                                          omega, fields[i, 0], rel_angle[i])
+                                          omega, th_i, rel_angles[i])
             true = float(twin.true_bsdf()) if twin is not None and hasattr(
                 twin, "true_bsdf") else None
             rec = PointRecord(
-                phase=phase.key, field_index=i, theta_i=float(fields[i, 0]),
-                phi_i=float(fields[i, 1]), theta_s=float(fields[i, 2]),
-                phi_s=float(fields[i, 3]), beta=float(beta), s_scat=float(s_scat),
+                phase=phase.key, field_index=i, theta_i=th_i, phi_i=ph_i, theta_s=th_s,
+                phi_s=ph_s, beta=float(beta), s_scat=float(s_scat),
                 s_scat_std=float(s_scat_std), s_src=float(ref["s_src"]),
                 s_dark=float(ref["s_dark"]), bsdf=float(value), bsdf_std=float(std),
-                orientation_error=float(control[i]), true_bsdf=true, time=float(t),
+                orientation_error=controls[i], true_bsdf=true, time=float(t),
             )
             ctx.store.add_point(rec)
             ctx.log.debug("point_stored", bsdf=float(value), bsdf_std=float(std),
