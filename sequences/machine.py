@@ -17,6 +17,13 @@ helper thread, so a long move does not run to its end.
 Faults: an exception out of a phase is caught by the run loop, which jumps to ``safing`` with
 ``machine.set_state`` (no callbacks, so a failing ``on_exit`` cannot recurse: transitions #616)
 rather than firing a transition from ``on_exception``.
+
+Operator-needed conditions (:class:`sequences.faults.OperatorNeeded`: a protective stop, a beam
+that stays broken) take the phase state through ``hold → safing → settle → paused``; the run
+then continues only after an explicit operator action: :meth:`Sequencer.resume` when the run was
+built with ``hold_for_operator=True``, else the run returns ``paused`` (store status ``paused``)
+and ``bsdf-bench resume RUN_DIR`` continues it. Either way the interrupted phase is started again
+and skips what the store holds.
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ from drivers.clock import Clock
 from drivers.errors import BenchError
 from drivers.interfaces import Instrument
 from sequences import logs
+from sequences.faults import OperatorNeeded
 from sequences.phases.context import Aborted, PhaseRef, PhaseStep, RunContext
 from sequences.progress import ProgressBar
 
@@ -62,6 +70,10 @@ def transition_table() -> list[dict[str, Any]]:
                       "conditions": f"paused_in_{state}"})
     table.append({"trigger": "finish", "source": _WORKING, "dest": "safing"})
     table.append({"trigger": "abort", "source": ["idle", *_WORKING, "paused"], "dest": "safing"})
+    # an operator-needed fault: through safing to paused (resume goes back to the phase)
+    table.append({"trigger": "hold", "source": list(PHASE_STATES.values()), "dest": "safing"})
+    table.append({"trigger": "settle", "source": "safing", "dest": "paused",
+                  "conditions": "outcome_paused"})
     for outcome in OUTCOMES:
         table.append({"trigger": "settle", "source": "safing", "dest": outcome,
                       "conditions": f"outcome_{outcome}"})
@@ -94,6 +106,13 @@ class MachineModel:
 
     def outcome_faulted(self, event: object = None) -> bool:
         return self.outcome == "faulted"
+
+    def outcome_paused(self, event: object = None) -> bool:
+        return self.outcome == "paused"
+
+
+class _LeftPaused(Exception):
+    """The run stops in ``paused`` for an operator (no in-process hold): resume it later."""
 
 
 def mermaid_diagram() -> str:
@@ -148,6 +167,8 @@ class Sequencer:
         *,
         steps: Mapping[str, PhaseStep] | None = None,
         progress_stream: Any = None,
+        hold_for_operator: bool = False,
+        operator_resume: bool = False,
     ) -> None:
         self.bench = bench
         self.sequence = sequence
@@ -167,6 +188,10 @@ class Sequencer:
         self._abort = threading.Event()
         self._pause = threading.Event()
         self._wake = threading.Event()
+        self._operator = threading.Event()
+        self.hold_for_operator = hold_for_operator
+        self.operator_resume = operator_resume
+        self.held: OperatorNeeded | None = None
         self.abort_reason: str | None = None
         self.error: BaseException | None = None
         self.context = RunContext(
@@ -191,8 +216,10 @@ class Sequencer:
         self._pause.set()
 
     def resume(self) -> None:
-        """Let a paused run continue."""
+        """Let a paused run continue (also the operator's action after an operator-needed
+        pause: the robot's protective stop is then reset)."""
         self._pause.clear()
+        self._operator.set()
         self._wake.set()
 
     def abort(self, reason: str = "operator request") -> None:
@@ -244,12 +271,14 @@ class Sequencer:
                 with logs.bound(phase=ref.key):
                     self.log.info("phase_started", kind=ref.kind, index=ref.index)
                     self.store.record_event("phase_started", phase=ref.key)
-                    self.steps[ref.kind](self.context, ref)
+                    self._run_phase(ref)
                     self.checkpoint()
                     self.log.info("phase_done", kind=ref.kind)
                     self.store.record_event("phase_done", phase=ref.key)
             self.model.outcome = "finished"
             self.model.trigger("finish")
+        except _LeftPaused:
+            return self._end_paused()
         except (Aborted, KeyboardInterrupt) as exc:
             self._enter_abort(str(exc) or "keyboard interrupt")
         except Exception as exc:
@@ -274,6 +303,72 @@ class Sequencer:
                                    error=None if self.error is None else str(self.error))
         self.log.info("run_ended", state=self.state, reason=self.abort_reason,
                       error=None if self.error is None else str(self.error))
+        return self.state
+
+    # --- operator-needed pauses --------------------------------------------------------------
+    def _run_phase(self, ref: PhaseRef) -> None:
+        """The phase step, started again after each operator-needed pause is resumed."""
+        while True:
+            try:
+                self.steps[ref.kind](self.context, ref)
+                return
+            except OperatorNeeded as exc:
+                if self._abort.is_set():
+                    raise Aborted(self.abort_reason or "abort") from exc
+                self._hold(exc)
+
+    def _hold(self, exc: OperatorNeeded) -> None:
+        """Safe the bench and pause; return once the operator resumed (in-process hold)."""
+        self.held = exc
+        self._operator.clear()
+        self.model.paused_from = self.state
+        self.model.outcome = "paused"
+        self.log.warning("operator_needed", kind=exc.kind, instrument=exc.instrument,
+                         error=str(exc))
+        self._record_event_quietly("operator_needed", kind=exc.kind, instrument=exc.instrument,
+                                   error=str(exc))
+        self.model.trigger("hold")
+        self._safe_instruments()
+        self.model.trigger("settle")
+        self.store.set_status("paused")
+        guard = getattr(self.context, "guard", None)
+        if guard is not None:  # the robot may have stopped part-way: ask again before moving
+            guard.beta = guard.flange = None
+        if not self.hold_for_operator:
+            raise _LeftPaused(str(exc))
+        while not self._operator.is_set() and not self._abort.is_set():
+            self._wake.wait(0.05)
+            self._wake.clear()
+        if self._abort.is_set():
+            raise Aborted(self.abort_reason or "abort")
+        self._operator_cleared(exc.kind)
+        self.model.outcome = None
+        self.model.trigger("resume")
+        self.model.paused_from = None
+        self.held = None
+        self.store.set_status("running")
+
+    def _operator_cleared(self, kind: str | None) -> None:
+        """After the operator's resume: reset the robot's stop and power it again."""
+        robot = self.instruments.get("robot")
+        if robot is not None and robot.connected:
+            fault = robot.fault()  # type: ignore[attr-defined]
+            if fault:
+                robot.reset_fault()  # type: ignore[attr-defined]
+                robot.power_on()  # type: ignore[attr-defined]
+                self.log.info("robot_fault_reset", fault=str(fault), by="operator resume")
+        self.log.info("operator_resumed", kind=kind)
+        self._record_event_quietly("operator_resumed", kind=kind)
+        if kind is not None:
+            self._record_event_quietly("fault_recovered", kind=kind, action="operator resume")
+
+    def _end_paused(self) -> str:
+        """Close the instruments (already safed) and leave the run resumable in ``paused``."""
+        self._close_instruments()
+        self._record_event_quietly("run_ended", state=self.state, reason="operator needed",
+                                   error=str(self.held))
+        self.log.info("run_ended", state=self.state, reason="operator needed",
+                      error=str(self.held))
         return self.state
 
     def _enter_abort(self, reason: str) -> None:
@@ -331,6 +426,8 @@ class Sequencer:
         robot = self.instruments.get("robot")
         if robot is not None:
             robot.power_on()  # type: ignore[attr-defined]
+            if self.operator_resume:
+                self._operator_cleared(None)
         stage = self.instruments.get("stage")
         if stage is not None:
             stage.home()  # type: ignore[attr-defined]

@@ -27,6 +27,7 @@ from drivers.clock import SYSTEM_CLOCK, Clock
 from drivers.errors import ConfigurationError
 from drivers.interfaces import Instrument
 from sequences import logs
+from sequences.faults import FaultInjector, wrap_instruments
 from sequences.machine import Sequencer
 
 DEFAULT_BENCH = "csl-config1"
@@ -266,6 +267,36 @@ def check_calibration_sources(bench: Any, sequence: Any) -> None:
                 hint="calibrate on this bench, or use the bench file that run used")
 
 
+def check_limits(bench: Any, sequence: Any) -> None:
+    """Refuse, before anything is connected, a sequence whose poses or stage angles break the
+    bench's safety limits (:func:`sequences.preflight.preflight`; ``--dry-run`` lists them)."""
+    from bsdf_instrument.limits import raise_if
+    from sequences.preflight import preflight
+
+    if bench.geometry is None:
+        return
+    raise_if(preflight(bench, sequence).violations)
+
+
+def event_recorder(store: Any) -> Callable[..., None]:
+    """Fault events into the run store and log.jsonl, with the phase and field of the moment."""
+    import structlog
+
+    log = logs.get_logger("sequences.faults")
+
+    def record(kind: str, instrument: str | None = None, **data: Any) -> None:
+        bound = structlog.contextvars.get_contextvars()
+        level = log.info if kind == "fault_recovered" else log.warning
+        level(kind, **{"instrument": instrument, **data})
+        try:
+            store.record_event(kind, phase=bound.get("phase"), field=bound.get("field"),
+                               instrument=instrument, **data)
+        except Exception as exc:  # the event is in the log; the run goes on
+            log.error("event_not_stored", kind=kind, error=str(exc))
+
+    return record
+
+
 def default_run_dir(sequence: Any) -> Path:
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
     return Path("runs") / f"{sequence.name}-{stamp}"
@@ -279,14 +310,20 @@ def prepare_new(
     *,
     time_scale: float | None = None,
     progress_stream: IO[str] | None = None,
+    injector: FaultInjector | None = None,
+    hold_for_operator: bool = False,
 ) -> PreparedRun:
-    """Load and validate both files, create the run folder and build the sequencer."""
+    """Load and validate both files, check the whole sequence against the safety limits,
+    create the run folder and build the sequencer (instruments behind their fault policies).
+    ``injector``: random faults (soak, tests); ``hold_for_operator``: an operator-needed pause
+    waits in-process for :meth:`Sequencer.resume` instead of ending the run ``paused``."""
     from bsdf_instrument.config import load_bench, load_sequence
     from bsdf_instrument.store import RunStore
 
     sequence = load_sequence(sequence_file(sequence_path))
     bench = load_bench(bench_file(bench_path))
     check_reachable(bench, sequence)
+    check_limits(bench, sequence)
     check_calibration_sources(bench, sequence)
     run_dir = Path(out) if out is not None else default_run_dir(sequence)
     if (run_dir / "run.sqlite").exists():
@@ -300,8 +337,10 @@ def prepare_new(
     instruments = build_instruments(bench, twin=twin, clock=clock)
     metadata = _metadata(bench, sequence, seed, time_scale, run_dir)
     store = RunStore.create(run_dir, bench, sequence, metadata)
+    instruments = wrap_instruments(instruments, bench, clock=clock, record=event_recorder(store),
+                                   injector=injector)
     seq = Sequencer(bench, sequence, store, instruments, clock, twin,
-                    progress_stream=progress_stream)
+                    progress_stream=progress_stream, hold_for_operator=hold_for_operator)
     return PreparedRun(run_dir, store, seq, bench, sequence, metadata, resumed=False)
 
 
@@ -321,8 +360,12 @@ def prepare_resume(
     *,
     time_scale: float | None = None,
     progress_stream: IO[str] | None = None,
+    injector: FaultInjector | None = None,
+    hold_for_operator: bool = False,
 ) -> PreparedRun:
-    """Reopen a run folder; the sequencer will skip what the store says is done."""
+    """Reopen a run folder; the sequencer will skip what the store says is done. Resuming a
+    run ``paused`` for an operator is the operator's explicit action: the robot's protective
+    stop is reset on connection."""
     from bsdf_instrument.config import load_bench, load_sequence
     from bsdf_instrument.store import RunStore
 
@@ -346,9 +389,11 @@ def prepare_resume(
     if time_scale is None:
         time_scale = metadata.get("time_scale")
     clock, twin = _clock_and_twin(bench, seed, time_scale)
-    instruments = build_instruments(bench, twin=twin, clock=clock)
+    instruments = wrap_instruments(build_instruments(bench, twin=twin, clock=clock), bench,
+                                   clock=clock, record=event_recorder(store), injector=injector)
     seq = Sequencer(bench, sequence, store, instruments, clock, twin,
-                    progress_stream=progress_stream)
+                    progress_stream=progress_stream, hold_for_operator=hold_for_operator,
+                    operator_resume=store.status == "paused")
     done = {}
     for spec in sequence.phases:
         if spec.kind == "acquire":

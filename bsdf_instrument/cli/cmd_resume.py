@@ -25,4 +25,6 @@ def run(args: argparse.Namespace) -> int:
     with interrupt_aborts(prepared.sequencer):
         outcome = execute(prepared, console=stream)
     print(format_summary(outcome))
-    return exit_code(outcome)
+    from bsdf_instrument.cli.cmd_run import EXIT_PAUSED
+
+    return EXIT_PAUSED if outcome.state == "paused" else exit_code(outcome)

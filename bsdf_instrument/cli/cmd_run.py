@@ -22,16 +22,46 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="twin only: really wait X seconds per simulated second "
                         "(default: no waiting)")
     p.add_argument("--quiet", action="store_true", help="no progress bars or log lines")
+    p.add_argument("--dry-run", action="store_true",
+                   help="connect nothing: compute every pose and stage angle of the sequence and "
+                        "check them against the bench's limits (exit 1 on a violation)")
+    p.add_argument("--json", action="store_true", help="with --dry-run: the report as JSON")
+
+
+#: exit status of a run left paused for an operator (resume it with `bsdf-bench resume`)
+EXIT_PAUSED = 3
+
+
+def dry_run(args: argparse.Namespace) -> int:
+    """The preflight of the whole sequence: text (or JSON), exit 1 on any violation."""
+    import json
+
+    from bsdf_instrument.config import load_bench, load_sequence
+    from sequences.preflight import preflight
+    from sequences.runner import bench_file, sequence_file
+
+    bench = load_bench(bench_file(args.bench))
+    sequence = load_sequence(sequence_file(args.sequence))
+    report = preflight(bench, sequence)
+    if args.json:
+        print(json.dumps({"bench": str(bench.path), "sequence": str(sequence.path),
+                          **report.to_dict()}, indent=2))
+    else:
+        print(f"bench {bench.path}, sequence {sequence.path}")
+        print(report.text())
+    return 0 if report.ok else 1
 
 
 def run(args: argparse.Namespace) -> int:
     from sequences.runner import execute, interrupt_aborts, prepare_new
     from sequences.summary import exit_code, format_summary
 
+    if args.dry_run:
+        return dry_run(args)
     stream = None if args.quiet else sys.stderr
     prepared = prepare_new(args.sequence, args.bench, args.out, args.seed,
                            time_scale=args.time_scale, progress_stream=stream)
     with interrupt_aborts(prepared.sequencer):
         outcome = execute(prepared, console=stream)
     print(format_summary(outcome))
-    return exit_code(outcome)
+    return EXIT_PAUSED if outcome.state == "paused" else exit_code(outcome)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +23,7 @@ from scipy.spatial.transform import Rotation
 
 from bsdf_instrument.frames import Frame
 from bsdf_instrument.geometry import BenchGeometry, BenchOptics, SmrLayout
+from bsdf_instrument.limits import SafetyLimits
 from drivers.errors import ConfigurationError
 
 from . import schema
@@ -33,12 +34,14 @@ MAX_EXTENDS = 8
 
 @dataclass(frozen=True)
 class InstrumentSpec:
-    """One instrument of the bench: its role, driver name, address and driver options."""
+    """One instrument of the bench: its role, driver name, address, driver options and fault
+    policy (``faults:``, file form; defaults are filled by ``sequences.faults``)."""
 
     role: str
     driver: str
     address: str
     options: dict[str, Any]
+    faults: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,6 +62,8 @@ class BenchConfig:
     config_hash: str
     data: dict[str, Any]
     sources: tuple[Path, ...]
+    #: the ``limits:`` section parsed and validated at load time (empty: nothing configured)
+    safety_limits: SafetyLimits = field(default_factory=SafetyLimits)
 
     def require(self, *roles: str) -> None:
         """Raise a ConfigurationError naming the file if a needed role or section is missing."""
@@ -135,15 +140,21 @@ def load_bench(path: str | Path) -> BenchConfig:
     def file_of(key_path: PathKey) -> Document:
         return origin.get(str(key_path[0]), docs[0]) if key_path else docs[0]
 
+    faults = _fault_policies(merged, file_of)
     data = schema.validate("bench", merged, file_of)
+    for role, policy in faults.items():
+        if role in data["instruments"]:
+            data["instruments"][role]["faults"] = policy
     ctx = schema.Context(merged, file_of)
 
     def rel(key: str, value: str) -> Path:
         q = Path(value)
         return q if q.is_absolute() else (Path(file_of((key,)).file).parent / q)
 
-    instruments = {role: InstrumentSpec(role, s["driver"], s["address"], dict(s["options"]))
+    instruments = {role: InstrumentSpec(role, s["driver"], s["address"], dict(s["options"]),
+                                        dict(s.get("faults", {})))
                    for role, s in data["instruments"].items()}
+    safety = _safety_limits(data["limits"], file_of)
     geometry = _geometry(data["geometry"], ctx) if "geometry" in data else None
     optics = _optics(data["optics"]) if "optics" in data else None
     charac = rel("characterisation_file", data["characterisation_file"]) \
@@ -163,7 +174,53 @@ def load_bench(path: str | Path) -> BenchConfig:
         config_hash=hashlib.sha256(canonical.encode()).hexdigest(),
         data=data,
         sources=tuple(Path(d.file) for d in docs),
+        safety_limits=safety,
     )
+
+
+def _fault_policies(merged: Document, file_of: Any) -> dict[str, dict[str, Any]]:
+    """Take each ``instruments.<role>.faults`` out of the document and validate it against
+    :data:`schema.FAULTS` (defaults filled); the rest of the instrument goes to the schema."""
+    out: dict[str, dict[str, Any]] = {}
+    instruments = merged.data.get("instruments") if isinstance(merged.data, dict) else None
+    if not isinstance(instruments, dict):
+        return out
+    ctx = schema.Context(merged, file_of)
+    for role, spec in instruments.items():
+        if isinstance(spec, dict) and "faults" in spec:
+            raw = spec.pop("faults")
+            if raw is not None:
+                out[str(role)] = dict(schema.FAULTS.validate(raw, ("instruments", role, "faults"),
+                                                            ctx))  # type: ignore[call-overload]
+    return out
+
+
+def _safety_limits(raw: dict[str, Any], file_of: Any) -> SafetyLimits:
+    """``SafetyLimits.from_dict`` on the ``limits:`` section, its errors located at the line of
+    the offending key (the field path ``limits.a.b`` is looked up in the file that gave it)."""
+    doc = file_of(("limits",))
+    try:
+        return SafetyLimits.from_dict(raw, file=doc.file)
+    except ConfigurationError as exc:
+        if exc.field is None or exc.line is not None:
+            raise
+        parts: tuple[str | int, ...] = tuple(exc.field.split("."))
+        line = None
+        while parts and line is None:
+            line = doc.line_of(parts)
+            parts = parts[:-1]
+        raise ConfigurationError(_bare(exc),
+                                 file=doc.file, line=line, field=exc.field, value=exc.value,
+                                 hint=exc.hint) from None
+
+
+def _bare(exc: ConfigurationError) -> str:
+    """The message of a located ConfigurationError without its ``file: field:`` prefix."""
+    text = exc.message
+    for prefix in (f"{exc.file}: " if exc.file else None, f"{exc.field}: " if exc.field else None):
+        if prefix and text.startswith(prefix):
+            text = text[len(prefix):]
+    return text
 
 
 def _visa_library(value: str, rel: Any, ctx: schema.Context) -> str:

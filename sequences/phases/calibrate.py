@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from bsdf_instrument.compensation import CompensationTable
+from bsdf_instrument.limits import check_correction, raise_if
 from bsdf_instrument.planning import (
     correction_for,
     orientation_error_s0,
@@ -63,6 +64,19 @@ def iteration_history(rows: list[list[dict[str, Any]]]) -> list[dict[str, Any]]:
                         "measured_fields": [i for i, r in enumerate(rows) if k < len(r)],
                         "details": [r[k] for r in rows if k < len(r)]})
     return history
+
+
+def check_correction_bound(ctx: RunContext, phase: PhaseRef, i: int, f: np.ndarray,
+                           r_corr: np.ndarray, t_corr: np.ndarray) -> None:
+    """A correction above the bench's plausible bound means a tracker or frame error: fault
+    before the corrected move (LimitViolation names the field and the size)."""
+    limits = getattr(ctx.bench, "safety_limits", None)
+    if limits is None:
+        return
+    found = check_correction(limits, r_corr, t_corr, field=f, index=i, phase=phase.key)
+    if found:
+        ctx.log.error("correction_refused", message=found[0].message)
+    raise_if(found)
 
 
 def _one_entry(fields: np.ndarray, r: np.ndarray, t: np.ndarray) -> CompensationTable:
@@ -123,6 +137,7 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
                 if norm <= tol or k == max_it:
                     break
                 r_corr, t_corr = correction_for(plan, 0, fit.frame)
+                check_correction_bound(ctx, phase, i, f, r_corr, t_corr)
             best_row["kept"] = True
             per_field.append(rows)
             if best_err > tol:

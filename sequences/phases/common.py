@@ -1,15 +1,27 @@
 """Actions the phases share: measure SMRs (averaged, retried on beam breaks), move the robot and
-the stage with a checkpoint around each move, and the park pose used for the source reference."""
+the stage with a checkpoint around each move and the safety limits checked before each move
+(:class:`MotionGuard`), and the park pose used for the source reference."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from bsdf_instrument.frames import Frame
+from bsdf_instrument.limits import (
+    SafetyLimits,
+    Violation,
+    check_pose,
+    check_speed,
+    check_stage,
+    raise_if,
+    sweep_clearance,
+)
 from drivers.errors import BeamBroken, ConfigurationError, MeasurementError
 from drivers.interfaces import Pose
 from sequences import logs
@@ -64,21 +76,140 @@ def measure_smrs(ctx: RunContext, names: Sequence[str], near: Arr, samples: int)
     return SmrMeasurement(tuple(names), pts, sigma)
 
 
-def move_robot(ctx: RunContext, rotation: Arr, translation: Arr) -> Pose:
-    """Move the flange (S2 in S1); checkpoint before and after (abort stops a long move)."""
+@dataclass
+class MotionGuard:
+    """The bench's safety limits applied to every move as it is commanded (after the preflight
+    of the whole sequence): workspace and sample envelope of the robot target, stage soft limits,
+    the detector-arm keep-out for the robot moving at the current β and for the stage turning
+    with the current pose held, and the requested speed. A violation raises
+    :class:`~drivers.errors.LimitViolation` and nothing moves (the run faults through safing).
+
+    Poses are placed with the run's characterisation once measured, the nominal one before.
+    """
+
+    limits: SafetyLimits
+    geometry: Any
+    beta: float | None = None
+    flange: tuple[Arr, Arr] | None = None
+    checked: int = 0
+    _nominal: Any = field(default=None, repr=False)
+
+    def char(self, ctx: RunContext) -> Any:
+        if ctx.characterisation is not None:
+            return ctx.characterisation
+        if self._nominal is None:
+            from bsdf_instrument.dryrun import nominal_characterisation
+
+            self._nominal = nominal_characterisation(self.geometry)
+        return self._nominal
+
+    def _placed(self, ctx: RunContext, rotation: Arr, translation: Arr
+                ) -> tuple[Any, Frame, Arr]:
+        char = self.char(ctx)
+        flange = Frame(np.asarray(rotation, float), np.asarray(translation, float), "S2", "S1")
+        s3 = char.s1_in_s0.compose(flange).compose(char.tool)
+        fo = char.s1_in_s0.to_parent(np.asarray(translation, float)[None])[0]
+        return char, s3, fo
+
+    def _keep_out(self, char: Any, s3: Frame, fo: Arr, b0: float, b1: float) -> list[Violation]:
+        if self.limits.keep_out is None:
+            return []
+        c = float(sweep_clearance(self.limits, char, s3.rotation, s3.origin, fo, b0, b1)[0])
+        if math.isfinite(c) and c >= 0:
+            return []
+        where = (f"at β = {math.degrees(b1):.4g} deg" if b0 == b1 else
+                 f"while the stage turns from β = {math.degrees(b0):.4g} to "
+                 f"{math.degrees(b1):.4g} deg")
+        return [Violation("keep_out", f"keep-out: clearance {c:.4g} m (< 0) between the detector "
+                                      f"arm and the sample or robot {where}", c, 0.0, "m")]
+
+    def _refresh(self, ctx: RunContext) -> None:
+        """Ask the instruments where they are when the guard does not know (run start, or after
+        a move that failed part-way)."""
+        if self.beta is None and "stage" in ctx.instruments:
+            try:
+                stage: Any = ctx.instruments["stage"]
+                self.beta = float(stage.position())
+            except Exception:  # unknown stays unknown; that check is then skipped
+                self.beta = None
+        if self.flange is None and "robot" in ctx.instruments:
+            try:
+                robot: Any = ctx.instruments["robot"]
+                pose = robot.current_pose()
+                self.flange = (np.asarray(pose.rotation, float),
+                               np.asarray(pose.translation, float))
+            except Exception:
+                self.flange = None
+
+    def check_robot(self, ctx: RunContext, rotation: Arr, translation: Arr) -> None:
+        if self.geometry is None:
+            return
+        self._refresh(ctx)
+        char, s3, fo = self._placed(ctx, rotation, translation)
+        found = check_pose(self.limits, rotation, translation, s3.rotation, s3.origin)
+        if self.beta is not None:
+            found += self._keep_out(char, s3, fo, self.beta, self.beta)
+        self.checked += 1
+        raise_if(found)
+
+    def check_stage(self, ctx: RunContext, beta: float) -> None:
+        found = check_stage(self.limits, beta)
+        if self.geometry is not None:
+            self._refresh(ctx)
+        if self.geometry is not None and self.flange is not None and math.isfinite(beta):
+            char, s3, fo = self._placed(ctx, *self.flange)
+            start = beta if self.beta is None else self.beta
+            found += self._keep_out(char, s3, fo, start, float(beta))
+        self.checked += 1
+        raise_if(found)
+
+
+def motion_guard(ctx: RunContext) -> MotionGuard | None:
+    """The run's guard (kept on the context), None when the bench has no limits at all."""
+    guard = getattr(ctx, "guard", None)
+    if guard is None:
+        limits = getattr(ctx.bench, "safety_limits", None)
+        if not isinstance(limits, SafetyLimits) or limits == SafetyLimits():
+            return None
+        guard = MotionGuard(limits, getattr(ctx.bench, "geometry", None))
+        ctx.guard = guard  # type: ignore[attr-defined]
+    return guard if isinstance(guard, MotionGuard) else None
+
+
+def move_robot(ctx: RunContext, rotation: Arr, translation: Arr, *,
+               speed: float | None = None, acceleration: float | None = None) -> Pose:
+    """Move the flange (S2 in S1) after the limit checks; checkpoint before and after (abort
+    stops a long move). ``speed``/``acceleration`` (m/s, m/s²) are refused above the limits."""
     robot = ctx.instrument("robot")
     ctx.checkpoint()
+    guard = motion_guard(ctx)
+    if guard is not None:
+        raise_if(check_speed(guard.limits, speed, acceleration))
+        guard.check_robot(ctx, rotation, translation)
+    kwargs = {k: v for k, v in (("speed", speed), ("acceleration", acceleration)) if v is not None}
     with logs.bound(instrument="robot"):
-        actual = robot.move_to(Pose(rotation, translation))
+        if guard is not None:
+            guard.flange = None  # unknown while moving: a failed move leaves no held pose
+        actual = robot.move_to(Pose(rotation, translation), **kwargs)
+        if guard is not None:
+            guard.flange = (np.asarray(rotation, float), np.asarray(translation, float))
     ctx.checkpoint()
     return actual
 
 
 def move_stage(ctx: RunContext, beta: float) -> float:
+    """Turn the stage to ``beta`` (rad) after the limit checks, with a checkpoint around it."""
     stage = ctx.instrument("stage")
     ctx.checkpoint()
+    guard = motion_guard(ctx)
+    if guard is not None:
+        guard.check_stage(ctx, float(beta))
     with logs.bound(instrument="stage"):
+        if guard is not None:
+            guard.beta = None
         got = float(stage.move_to(float(beta), wait=True))
+        if guard is not None:
+            guard.beta = float(beta)
     ctx.checkpoint()
     return got
 

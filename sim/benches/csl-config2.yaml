@@ -4,16 +4,27 @@
 # (as-built truth, robot errors, noise). Lengths m, angles deg; twin parameter units are in their
 # names (see bsdf_instrument/docs/twin.md for every name and its meaning).
 name: csl-twin-config2
-instruments:
-  tracker:    {driver: sim, address: "twin://tracker"}
-  robot:      {driver: sim, address: "twin://robot"}
-  stage:      {driver: sim, address: "twin://stage"}
-  radiometer: {driver: sim, address: "twin://radiometer"}
+instruments:                         # faults: the fault policy (docs/reliability.md)
+  tracker:    {driver: sim, address: "twin://tracker",
+               faults: {beam_break_retries: 3, reconnect_attempts: 3,
+                        reconnect_backoff_s: [1, 2, 4], call_timeout_s: 10}}
+  robot:      {driver: sim, address: "twin://robot",
+               faults: {protective_stop: pause, reconnect_attempts: 3,
+                        reconnect_backoff_s: [1, 2, 4], call_timeout_s: 10}}
+  stage:      {driver: sim, address: "twin://stage",
+               faults: {reconnect_attempts: 3, reconnect_backoff_s: [1, 2, 4],
+                        call_timeout_s: 10}}
+  radiometer: {driver: sim, address: "twin://radiometer",
+               faults: {overflow: range_up, reconnect_attempts: 3,
+                        reconnect_backoff_s: [1, 2, 4], call_timeout_s: 10}}
 geometry:
   s0_in_tracker: {rotvec_deg: [0, 0, 30], translation_m: [3.0, -1.5, 0.2]}   # approximate
   s1_in_s0:      {rotvec_deg: [0, 0, -90], translation_m: [0.0, 1.0, -0.8]}  # robot base
   tool:          {rotvec_deg: [0, 0, 0], translation_m: [0.0, 0.0, 0.2]}     # S3 in S2
-  home:          {rotvec_deg: [90, 0, 0], translation_m: [1.0, 0.2, 0.8]}    # S2 in S1
+  # S2 in S1 at home: the sample faces the source tilted 45 deg up, so its holder (0.2 m behind
+  # it) points below the detector arm's plane and the characterisation may turn the arm to
+  # 170 deg (an upright holder lies under the arm from beta ~ 150 deg: docs/reliability.md)
+  home:          {rotvec_deg: [45, 0, 0], translation_m: [1.0, 0.141421, 0.658579]}
   smrs:
     S0: {S0-1: [-0.5, -0.5, -0.3], S0-2: [0.5, -0.5, -0.3], S0-3: [-0.5, 0.5, -0.3]}
     S1: {S1-1: [0.0, 0.0, 0.0], S1-2: [1.0, 0.0, 0.0], S1-3: [0.0, 1.0, 0.0]}
@@ -32,6 +43,27 @@ optics:
   wavelength_m: 633.0e-9
   bandwidth_m: 1.0e-9
   spot_diameter_m: 0.05
+# Safety limits (bsdf_instrument/docs/safety.md; the choice is explained in docs/reliability.md).
+limits:
+  workspace:                 # the twin robot's assumed reach, flange origin in S1 (m)
+    box_s1_m: {min: [0.5, -0.4, 0.3], max: [1.5, 0.6, 1.5]}
+    sphere_s1_m: {centre: [0, 0, 0], radius: 1.75}
+  sample:                    # the diffuser disc (its SMR frame is out of the arm's plane)
+    shape: disc
+    diameter_m: 0.1
+    box_s0_m: {min: [-0.3, -0.3, -0.3], max: [0.3, 0.3, 0.9]}
+    floor_z_s0_m: -0.3       # the table top under the sample
+  speed: {max_tool_speed_m_s: 0.5, max_tool_acceleration_m_s2: 1.5}
+  correction:                # measured on the twin: <= 1142 arcsec and 1.1 mm per step
+    max_rotation_arcsec: 3600
+    max_translation_m: 0.005
+  stage: {beta_min_deg: -175, beta_max_deg: 175}
+  keep_out:                  # the detector arm in the sample's plane, from 0.1 m to 0.8 m
+    arm_inner_radius_m: 0.1
+    arm_outer_radius_m: 0.8
+    clearance_m: 0.03
+    tool_radius_m: 0.02      # the sample holder, 0.2 m behind the sample
+    flange_radius_m: 0.06    # flange and wrist
 twin:
   seed: 2
   tracker: {sigma_m: 10.0e-6, tof_sigma_m: 20.0e-6, beam_break_prob: 0.0, measure_time_s: 1.5}
