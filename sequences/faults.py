@@ -50,6 +50,8 @@ PASS_THROUGH = frozenset({"stop", "safe", "close"})
 #: calls re-made after a reconnection, in this order, with their last arguments
 SETUP_CALLS = ("initialise", "power_on", "configure")
 INJECTABLE = ("beam_break", "protective_stop", "overflow", "drop", "slow")
+#: the fault kind an injected fault is recorded as (the kind its recovery is recorded as)
+RECORDED_AS = {"drop": "connection", "slow": "timeout"}
 
 Recorder = Callable[..., None]
 
@@ -161,7 +163,7 @@ class FaultInjector:
 
     def _count(self, proxy: PolicyProxy, kind: str, method: str) -> None:
         self.counts[kind] = self.counts.get(kind, 0) + 1
-        proxy.record("fault_injected", kind=kind, call=method)
+        proxy.record("fault_injected", fault=RECORDED_AS.get(kind, kind), call=method)
 
 
 # --- the proxy -------------------------------------------------------------------------------
@@ -179,9 +181,11 @@ class PolicyProxy:
         self._setup: dict[str, tuple[tuple[Any, ...], dict[str, Any]]] = {}
         self._range: float | None = None
 
-    def record(self, kind: str, **data: Any) -> None:
+    def record(self, event: str, **data: Any) -> None:
+        """An event (``fault``, ``fault_recovered``, ``fault_injected``) with the fault kind in
+        ``fault``, into the run's recorder."""
         if self._record is not None:
-            self._record(kind, instrument=self.role, **data)
+            self._record(event, instrument=self.role, **data)
 
     def __repr__(self) -> str:
         return f"PolicyProxy({self.role}, {self.inner!r})"
@@ -225,7 +229,7 @@ class PolicyProxy:
             except TransportError as exc:  # also InstrumentTimeout
                 kind = "timeout" if isinstance(exc, InstrumentTimeout) else "connection"
                 if reconnects >= self.policy.reconnect_attempts:
-                    self.record("fault", kind=kind, call=method, action="give up: fault",
+                    self.record("fault", fault=kind, call=method, action="give up: fault",
                                 attempts=reconnects, error=str(exc))
                     raise
                 self._reconnect(method, kind, reconnects, exc)
@@ -235,19 +239,19 @@ class PolicyProxy:
             except BeamBroken as exc:
                 beam += 1
                 if beam > self.policy.beam_break_retries:
-                    self.record("fault", kind="beam_break", call=method,
+                    self.record("fault", fault="beam_break", call=method,
                                 action="pause for the operator", attempts=beam, error=str(exc))
                     raise OperatorNeeded(
                         f"the beam broke {beam} times in a row measuring {args[0] if args else ''}",
                         kind="beam_break", instrument=self.role,
                         hint="clear the line of sight to the reflector, then resume") from exc
-                self.record("fault", kind="beam_break", call=method,
+                self.record("fault", fault="beam_break", call=method,
                             action="discard, re-acquire, re-measure", attempt=beam,
                             error=str(exc))
                 pending.append(("beam_break", beam))
                 continue
             except ProtectiveStop as exc:
-                self.record("fault", kind="protective_stop", call=method,
+                self.record("fault", fault="protective_stop", call=method,
                             action="safing, pause" if self.policy.protective_stop == "pause"
                             else "fault", error=str(exc))
                 if self.policy.protective_stop != "pause":
@@ -259,17 +263,17 @@ class PolicyProxy:
                 nxt = self._range_up(exc, ranged)
                 ranged += 1
                 pending.append(("overflow", ranged))
-                self.record("fault", kind="overflow", call=method,
+                self.record("fault", fault="overflow", call=method,
                             action=f"range {'auto' if nxt is None else f'{nxt:g} A'}, read again",
                             error=str(exc))
                 continue
             for kind, attempts in pending:
-                self.record("fault_recovered", kind=kind, call=method, attempts=attempts)
+                self.record("fault_recovered", fault=kind, call=method, attempts=attempts)
             return out
 
     def _reconnect(self, method: str, kind: str, attempt: int, exc: BaseException) -> None:
         wait = self.policy.backoff(attempt)
-        self.record("fault", kind=kind, call=method, action=f"reconnect after {wait:g} s",
+        self.record("fault", fault=kind, call=method, action=f"reconnect after {wait:g} s",
                     attempt=attempt + 1, error=str(exc))
         self.clock.sleep(wait)
         with contextlib.suppress(Exception):  # the link is already broken
@@ -281,7 +285,7 @@ class PolicyProxy:
                     a, kw = self._setup[name]
                     getattr(self.inner, name)(*a, **kw)
         except TransportError as again:
-            self.record("fault", kind=kind, call="connect", action="reconnect failed",
+            self.record("fault", fault=kind, call="connect", action="reconnect failed",
                         error=str(again))
 
     def _range_up(self, exc: RadiometerOverflow, done: int) -> float | None:

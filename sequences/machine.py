@@ -22,8 +22,9 @@ Operator-needed conditions (:class:`sequences.faults.OperatorNeeded`: a protecti
 that stays broken) take the phase state through ``hold → safing → settle → paused``; the run
 then continues only after an explicit operator action: :meth:`Sequencer.resume` when the run was
 built with ``hold_for_operator=True``, else the run returns ``paused`` (store status ``paused``)
-and ``bsdf-bench resume RUN_DIR`` continues it. Either way the interrupted phase is started again
-and skips what the store holds.
+and ``bsdf-bench resume RUN_DIR`` continues it (``resume_after`` = the kind of fault it paused
+for: the robot's stop is reset on connection and the recovery recorded). Either way the
+interrupted phase is started again and skips what the store holds.
 """
 
 from __future__ import annotations
@@ -168,7 +169,7 @@ class Sequencer:
         steps: Mapping[str, PhaseStep] | None = None,
         progress_stream: Any = None,
         hold_for_operator: bool = False,
-        operator_resume: bool = False,
+        resume_after: str | None = None,
     ) -> None:
         self.bench = bench
         self.sequence = sequence
@@ -190,7 +191,7 @@ class Sequencer:
         self._wake = threading.Event()
         self._operator = threading.Event()
         self.hold_for_operator = hold_for_operator
-        self.operator_resume = operator_resume
+        self.resume_after = resume_after
         self.held: OperatorNeeded | None = None
         self.abort_reason: str | None = None
         self.error: BaseException | None = None
@@ -323,9 +324,9 @@ class Sequencer:
         self._operator.clear()
         self.model.paused_from = self.state
         self.model.outcome = "paused"
-        self.log.warning("operator_needed", kind=exc.kind, instrument=exc.instrument,
+        self.log.warning("operator_needed", fault=exc.kind, instrument=exc.instrument,
                          error=str(exc))
-        self._record_event_quietly("operator_needed", kind=exc.kind, instrument=exc.instrument,
+        self._record_event_quietly("operator_needed", fault=exc.kind, instrument=exc.instrument,
                                    error=str(exc))
         self.model.trigger("hold")
         self._safe_instruments()
@@ -357,10 +358,10 @@ class Sequencer:
                 robot.reset_fault()  # type: ignore[attr-defined]
                 robot.power_on()  # type: ignore[attr-defined]
                 self.log.info("robot_fault_reset", fault=str(fault), by="operator resume")
-        self.log.info("operator_resumed", kind=kind)
-        self._record_event_quietly("operator_resumed", kind=kind)
+        self.log.info("operator_resumed", fault=kind)
+        self._record_event_quietly("operator_resumed", fault=kind)
         if kind is not None:
-            self._record_event_quietly("fault_recovered", kind=kind, action="operator resume")
+            self._record_event_quietly("fault_recovered", fault=kind, action="operator resume")
 
     def _end_paused(self) -> str:
         """Close the instruments (already safed) and leave the run resumable in ``paused``."""
@@ -426,8 +427,8 @@ class Sequencer:
         robot = self.instruments.get("robot")
         if robot is not None:
             robot.power_on()  # type: ignore[attr-defined]
-            if self.operator_resume:
-                self._operator_cleared(None)
+            if self.resume_after is not None:  # this run was paused for an operator
+                self._operator_cleared(self.resume_after or None)
         stage = self.instruments.get("stage")
         if stage is not None:
             stage.home()  # type: ignore[attr-defined]

@@ -284,15 +284,15 @@ def event_recorder(store: Any) -> Callable[..., None]:
 
     log = logs.get_logger("sequences.faults")
 
-    def record(kind: str, instrument: str | None = None, **data: Any) -> None:
+    def record(event: str, instrument: str | None = None, **data: Any) -> None:
         bound = structlog.contextvars.get_contextvars()
-        level = log.info if kind == "fault_recovered" else log.warning
-        level(kind, **{"instrument": instrument, **data})
+        level = log.info if event == "fault_recovered" else log.warning
+        level(event, **{"instrument": instrument, **data})
         try:
-            store.record_event(kind, phase=bound.get("phase"), field=bound.get("field"),
+            store.record_event(event, phase=bound.get("phase"), field=bound.get("field"),
                                instrument=instrument, **data)
         except Exception as exc:  # the event is in the log; the run goes on
-            log.error("event_not_stored", kind=kind, error=str(exc))
+            log.error("event_not_stored", kind=event, error=str(exc))
 
     return record
 
@@ -393,7 +393,7 @@ def prepare_resume(
                                    clock=clock, record=event_recorder(store), injector=injector)
     seq = Sequencer(bench, sequence, store, instruments, clock, twin,
                     progress_stream=progress_stream, hold_for_operator=hold_for_operator,
-                    operator_resume=store.status == "paused")
+                    resume_after=paused_for(store))
     done = {}
     for spec in sequence.phases:
         if spec.kind == "acquire":
@@ -401,6 +401,14 @@ def prepare_resume(
             done[label] = len(store.done_indices(label))
     return PreparedRun(run_dir, store, seq, bench, sequence, metadata, resumed=True,
                        done_before=done)
+
+
+def paused_for(store: Any) -> str | None:
+    """The fault kind a ``paused`` run waits for an operator about ("" if unknown), else None."""
+    if store.status != "paused":
+        return None
+    needed = store.events("operator_needed")
+    return str(needed[-1].get("fault") or "") if needed else ""
 
 
 def execute(prepared: PreparedRun, *, console: IO[str] | None = sys.stderr) -> RunOutcome:
