@@ -136,13 +136,14 @@ def _injector(rates: Mapping[str, float], seed: int) -> FaultInjector:
     return FaultInjector({k: v for k, v in rates.items() if k != "sigkill"}, seed=seed)
 
 
-def _child(run_dir: Path, sequence: str, bench: str | None, seed: int,
-           rates: Mapping[str, float], kill_at: int, mode: str) -> int:
-    """Start ``sequence`` in a child process that kills itself at store transaction ``kill_at``
-    (``mode``); returns the child's exit status (−9 when it was killed)."""
+def run_child(run_dir: Path, sequence: str, bench: str | None, seed: int,
+              rates: Mapping[str, float], kill_at: int, mode: str, *, resume: bool = False
+              ) -> int:
+    """Start ``sequence`` (or resume ``run_dir``) in a child process that kills itself at store
+    transaction ``kill_at`` (``mode``); returns its exit status (−9 when it was killed)."""
     cmd = [sys.executable, "-m", "sequences.soak", "child", str(run_dir), sequence,
            "--seed", str(seed), "--rates", json.dumps(dict(rates)), "--kill-at", str(kill_at),
-           "--mode", mode]
+           "--mode", mode] + (["--resume"] if resume else [])
     if bench:
         cmd += ["--bench", bench]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(
@@ -188,7 +189,7 @@ def child_main(argv: Sequence[str]) -> int:
     """``python -m sequences.soak child RUN_DIR SEQUENCE --seed --rates --kill-at --mode``."""
     import argparse
 
-    from sequences.runner import execute, prepare_new
+    from sequences.runner import execute, prepare_new, prepare_resume
 
     p = argparse.ArgumentParser(prog="sequences.soak child")
     p.add_argument("run_dir")
@@ -198,11 +199,13 @@ def child_main(argv: Sequence[str]) -> int:
     p.add_argument("--rates", default="{}")
     p.add_argument("--kill-at", type=int, default=0)
     p.add_argument("--mode", choices=KILL_MODES, default="in_transaction")
+    p.add_argument("--resume", action="store_true", help="resume RUN_DIR instead")
     a = p.parse_args(list(argv))
     if a.kill_at > 0:
         install_kill_hook(a.kill_at, a.mode, a.seed)
-    prepared = prepare_new(a.sequence, a.bench, a.run_dir, seed=a.seed,
-                           injector=_injector(json.loads(a.rates), a.seed))
+    injector = _injector(json.loads(a.rates), a.seed)
+    prepared = (prepare_resume(a.run_dir, injector=injector) if a.resume else
+                prepare_new(a.sequence, a.bench, a.run_dir, seed=a.seed, injector=injector))
     outcome = execute(prepared, console=None)
     return {"finished": 0, "paused": 3}.get(outcome.state, 1)
 
@@ -233,8 +236,8 @@ def run_once(k: int, workdir: Path, *, sequence: str, bench: str | None, seed: i
     rng = random.Random(seed)
     killed = False
     if rng.random() < rates.get("sigkill", 0.0):
-        rc = _child(run_dir, sequence, bench, seed, rates, rng.randint(2, KILL_SPAN),
-                    rng.choice(KILL_MODES))
+        rc = run_child(run_dir, sequence, bench, seed, rates, rng.randint(2, KILL_SPAN),
+                       rng.choice(KILL_MODES))
         killed = rc == -signal.SIGKILL
     else:
         execute(prepare_new(sequence, bench, run_dir, seed=seed,

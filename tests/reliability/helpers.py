@@ -1,0 +1,121 @@
+"""Stand-ins and helpers of the reliability tests."""
+
+from __future__ import annotations
+
+import sqlite3
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from drivers.clock import ManualClock
+from drivers.errors import InstrumentTimeout, TransportError
+from sequences.faults import FaultPolicy, PolicyProxy
+
+
+class Recorder:
+    """Collects the events a proxy records."""
+
+    def __init__(self) -> None:
+        self.events: list[tuple[str, dict[str, Any]]] = []
+
+    def __call__(self, event: str, **data: Any) -> None:
+        self.events.append((event, data))
+
+    def kinds(self, event: str) -> list[str]:
+        return [d.get("fault") for e, d in self.events if e == event]
+
+
+class Flaky:
+    """An instrument whose ``method`` raises ``errors`` in turn, then returns ``value``."""
+
+    def __init__(self, errors: list[BaseException], value: Any = "ok") -> None:
+        self.errors = list(errors)
+        self.value = value
+        self.calls: list[tuple[str, tuple[Any, ...], dict[str, Any]]] = []
+        self.connected = True
+        self.address = "fake://flaky"
+        self.name = "flaky"
+
+    def _log(self, name: str, *a: Any, **kw: Any) -> None:
+        self.calls.append((name, a, kw))
+
+    def connect(self) -> None:
+        self._log("connect")
+        self.connected = True
+
+    def close(self) -> None:
+        self._log("close")
+        self.connected = False
+
+    def stop(self) -> None:
+        self._log("stop")
+
+    def safe(self) -> None:
+        self._log("safe")
+
+    def configure(self, **kw: Any) -> None:
+        self._log("configure", **kw)
+
+    def initialise(self) -> None:
+        self._log("initialise")
+
+    def work(self, *a: Any, **kw: Any) -> Any:
+        self._log("work", *a, **kw)
+        if self.errors:
+            raise self.errors.pop(0)
+        return self.value
+
+    measure = read = move_to = work
+
+    def names(self) -> list[str]:
+        return [c[0] for c in self.calls]
+
+
+def proxy(inner: Any, role: str = "radiometer", **policy: Any) -> tuple[PolicyProxy, Recorder,
+                                                                          ManualClock]:
+    rec, clock = Recorder(), ManualClock()
+    return PolicyProxy(role, inner, FaultPolicy(**policy), clock=clock, record=rec), rec, clock
+
+
+def drop() -> TransportError:
+    return TransportError("connection reset", instrument="flaky")
+
+
+def timeout() -> InstrumentTimeout:
+    return InstrumentTimeout("no reply", instrument="flaky")
+
+
+class ScriptedInjector:
+    """Injects ``kind`` into the ``nth`` call of ``role.method`` (1-based), once."""
+
+    def __init__(self, role: str, method: str, kind: str, nth: int) -> None:
+        self.role, self.method, self.kind, self.nth = role, method, kind, nth
+        self.seen = 0
+        self.fired = False
+
+    def before(self, proxy: PolicyProxy, method: str) -> None:
+        if proxy.role != self.role or method != self.method or self.fired:
+            return
+        self.seen += 1
+        if self.seen == self.nth:
+            self.fired = True
+            proxy.record("fault_injected", fault=self.kind, call=method)
+            if self.kind == "protective_stop":
+                proxy.inner.inject("protective_stop")
+            elif self.kind == "beam_break":
+                proxy.inner.inject_beam_break(100)
+
+
+def db_points(run_dir: Path) -> tuple[int, int]:
+    """(rows, distinct (phase, field_index)) of a run's points table, read-only."""
+    con = sqlite3.connect(f"file:{run_dir / 'run.sqlite'}?mode=ro", uri=True)
+    try:
+        rows = con.execute("SELECT COUNT(*) FROM points").fetchone()[0]
+        distinct = con.execute("SELECT COUNT(*) FROM (SELECT DISTINCT phase, field_index FROM "
+                               "points)").fetchone()[0]
+    finally:
+        con.close()
+    return int(rows), int(distinct)
+
+
+Check = Callable[[Path], None]
