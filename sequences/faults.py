@@ -10,8 +10,11 @@ tracker beam break     discard the shot, re-acquire and re-measure, up to ``beam
 robot protective stop  :class:`OperatorNeeded` (``protective_stop: pause``): safing, pause; the
                        run continues only after an explicit operator action (``resume``)
 lost connection,       close, wait ``reconnect_backoff_s[k]`` on the run's clock, reconnect, replay
-timeout                the set-up calls (initialise, power_on, configure), call again; after
-                       ``reconnect_attempts`` the error propagates: fault
+timeout, bad reply     the set-up calls (initialise, power_on, configure), call again; after
+                       ``reconnect_attempts`` the error propagates: fault. A bad reply is a
+                       driver's ProtocolError or a non-finite value in a returned measurement
+                       (checked here for every driver): a garbled stream is resynchronised by
+                       reconnecting
 radiometer overflow    ``range_up``: the next range up, read again (auto range: read again once)
 =====================  ===========================================================================
 
@@ -33,15 +36,19 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from drivers.clock import Clock
 from drivers.errors import (
     BeamBroken,
     BenchError,
     InstrumentTimeout,
     ProtectiveStop,
+    ProtocolError,
     RadiometerOverflow,
     TransportError,
 )
+from drivers.interfaces import Pose, RadiometerReading, TrackerPoint
 
 #: Keithley 6485 current ranges (A), the overflow policy's ladder when the driver gives none
 RADIOMETER_RANGES_A = (2e-9, 2e-8, 2e-7, 2e-6, 2e-5, 2e-4, 2e-3, 2e-2)
@@ -226,8 +233,10 @@ class PolicyProxy:
                 if self.injector is not None:
                     self.injector.before(self, method)
                 out = fn(*args, **kwargs)
-            except TransportError as exc:  # also InstrumentTimeout
-                kind = "timeout" if isinstance(exc, InstrumentTimeout) else "connection"
+                check_reply(self.role, method, out)
+            except (TransportError, ProtocolError) as exc:  # also InstrumentTimeout
+                kind = ("timeout" if isinstance(exc, InstrumentTimeout) else "bad_reply"
+                        if isinstance(exc, ProtocolError) else "connection")
                 if reconnects >= self.policy.reconnect_attempts:
                     self.record("fault", fault=kind, call=method, action="give up: fault",
                                 attempts=reconnects, error=str(exc))
@@ -305,6 +314,24 @@ class PolicyProxy:
         self._range = nxt
         self._setup["configure"] = (args, {**kw, "range_a": nxt})
         return nxt
+
+
+def check_reply(role: str, method: str, out: Any) -> None:
+    """A returned measurement must be finite: NaN/inf coordinates, currents, poses or angles are
+    a ProtocolError (a corrupted reply), never a number the run goes on with."""
+    values: list[Any] = []
+    if isinstance(out, TrackerPoint):
+        values = [out.xyz]
+    elif isinstance(out, RadiometerReading):
+        values = [out.mean, out.std]
+    elif isinstance(out, Pose):
+        values = [out.rotation, out.translation]
+    elif isinstance(out, float) and method in ("move_to", "position", "wait"):
+        values = [out]
+    for v in values:
+        if not np.all(np.isfinite(np.asarray(v, float))):
+            raise ProtocolError(f"{method} returned a non-finite value ({out!r})",
+                                instrument=role, hint="a corrupted reply; check the link")
 
 
 def wrap_instruments(instruments: Mapping[str, Any], bench: Any, *, clock: Clock,
