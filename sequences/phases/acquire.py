@@ -253,14 +253,15 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
                  predicted_s=float(forecast.sum()), file_order_predicted_s=float(file_s.sum()))
     ref = reference_and_dark(ctx, phase) if todo else {}
     twin = ctx.twin
-    bar = ctx.progress(phase.key, len(fields), len(done))
-    bar.set_forecast(forecast, ctx.clock.monotonic,
-                     "twin time" if twin is not None else "bench time")
     # per-field values as Python floats once: indexing numpy arrays per point costs more
     angles, betas = fields.tolist(), plan.beta.tolist()
     controls, rel_angles = control.tolist(), rel_angle.tolist()
+    bar = ctx.progress(phase.key, len(fields), len(done))
+    bar.set_forecast(forecast, ctx.clock.monotonic,
+                     "twin time" if twin is not None else "bench time")
     loop_start = time.perf_counter()
-    for i in visit.tolist():
+    for i in visit:
+        i = int(i)
         th_i, ph_i, th_s, ph_s = angles[i]
         with logs.bound(field=i):
             move_robot(ctx, *plan.pose(i))

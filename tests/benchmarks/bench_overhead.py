@@ -11,11 +11,13 @@ transaction per point) in a temporary folder, and the run's JSON log is written 
 ``acquire_loop_wall_s``) divided by N, median of the repeats. The breakdown times, inside that
 loop only, every ``store.add_point`` call (store), every call of the phase's logger (logging) and
 every instrument method call (instruments: the twin's back ends, i.e. its physics), every call of
-the twin's ground truth ``true_bsdf`` the phase stores beside each point (twin_truth); sequencer
-is the rest (the loop, checkpoints, BSDF and uncertainty, the record, the progress bar).
+the twin's ground truth ``true_bsdf`` the phase stores beside each point (twin_truth), every
+safety check of a move (``MotionGuard``, safety); sequencer is the rest (the loop, checkpoints,
+BSDF and uncertainty, the record, the progress bar).
 ``framework_us`` = sequencer + store + logging: what a real bench would pay on top of its
 instruments' own latency. ``rss_growth_mb`` is the resident memory growth
-over the loop. Target: ≤ 500 µs per point, flat from N = 100 to 100 000.
+over the loop, ``py_blocks_growth`` the growth of Python's allocated blocks (objects kept).
+Target: ≤ 500 µs per point, flat from N = 100 to 100 000.
 
     python tests/benchmarks/bench_overhead.py [--points N] [--repeats R] [--json]
 """
@@ -70,9 +72,11 @@ class Timers:
 
     def __init__(self) -> None:
         self.armed = False
-        self.s = {"store": 0.0, "logging": 0.0, "instruments": 0.0, "twin_truth": 0.0}
+        self.s = {"store": 0.0, "logging": 0.0, "instruments": 0.0, "twin_truth": 0.0,
+                  "safety": 0.0}
         self.calls = {k: 0 for k in self.s}
         self.rss = [0.0, 0.0]
+        self.blocks = [0, 0]
         self._depth = {k: 0 for k in self.s}
 
     def wrap(self, category: str, fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -102,6 +106,20 @@ class _TimedLogger:
         return getattr(self._inner, name)
 
 
+def _time_motion_guard(timers: Timers) -> None:
+    """Time the per-move safety checks (``MotionGuard``), when this version has them."""
+    try:
+        from sequences.phases.common import MotionGuard
+    except ImportError:
+        return
+    for name in ("check_robot", "check_stage"):
+        fn = getattr(MotionGuard, name, None)
+        if fn is not None and not hasattr(fn, "_timed"):
+            wrapped = timers.wrap("safety", fn)
+            wrapped._timed = True  # type: ignore[attr-defined]
+            setattr(MotionGuard, name, wrapped)
+
+
 def _fields(bench: Any, n: int, seed: int) -> np.ndarray:
     char = exact_characterisation(bench.geometry)
     return random_fields(char, n, seed=seed)
@@ -121,6 +139,7 @@ def run_once(n: int, seed: int = 1) -> dict[str, Any]:
     twin = Twin(bench.geometry, bench.optics, params, name=bench.name)
     instruments = build_instruments(bench, twin=twin, clock=twin.clock)
     timers = Timers()
+    _time_motion_guard(timers)
     twin.true_bsdf = timers.wrap("twin_truth", twin.true_bsdf)  # type: ignore[method-assign]
     for inst in instruments.values():
         for name in INSTRUMENT_METHODS:
@@ -148,12 +167,12 @@ def run_once(n: int, seed: int = 1) -> dict[str, Any]:
 
             def armed_forecast(*a: Any, **k: Any) -> None:  # the acquire loop starts after it
                 set_forecast(*a, **k)
-                timers.rss[0] = _rss_mb()
+                timers.rss[0], timers.blocks[0] = _rss_mb(), sys.getallocatedblocks()
                 timers.armed = True
 
             def disarmed_close() -> None:  # ... and ends with it
                 timers.armed = False
-                timers.rss[1] = _rss_mb()
+                timers.rss[1], timers.blocks[1] = _rss_mb(), sys.getallocatedblocks()
                 close()
 
             bar.set_forecast, bar.close = armed_forecast, disarmed_close
@@ -176,11 +195,12 @@ def run_once(n: int, seed: int = 1) -> dict[str, Any]:
     return {
         "points": n, "stored": stored, "per_point_us": 1e6 * loop_s / n,
         "breakdown_us": {k: parts[k] for k in ("sequencer", "store", "logging", "instruments",
-                                               "twin_truth")},
+                                               "twin_truth", "safety")},
         "framework_us": parts["sequencer"] + parts["store"] + parts["logging"],
         "calls_per_point": {k: v / n for k, v in timers.calls.items()},
         "loop_s": loop_s, "run_s": total_s, "log_lines": log_lines,
         "rss_growth_mb": timers.rss[1] - timers.rss[0],
+        "py_blocks_growth": timers.blocks[1] - timers.blocks[0],
     }
 
 
@@ -197,7 +217,8 @@ def main(argv: list[str] | None = None) -> int:
            "per_point_us": med, "per_point_us_all": [r["per_point_us"] for r in runs],
            "breakdown_us": rep["breakdown_us"], "framework_us": rep["framework_us"],
            "calls_per_point": rep["calls_per_point"],
-           "rss_growth_mb": rep["rss_growth_mb"], "stored": rep["stored"],
+           "rss_growth_mb": rep["rss_growth_mb"], "py_blocks_growth": rep["py_blocks_growth"],
+           "stored": rep["stored"],
            "log_lines": rep["log_lines"], "run_s": rep["run_s"], "target_us": 500.0}
     if args.json:
         print(json.dumps(out))
