@@ -106,23 +106,38 @@ class _TimedLogger:
         return getattr(self._inner, name)
 
 
+_GUARD_ORIGINALS: dict[str, Callable[..., Any]] = {}
+
+
 def _time_motion_guard(timers: Timers) -> None:
-    """Time the per-move safety checks (``MotionGuard``), when this version has them."""
+    """Time the per-move safety checks (``MotionGuard``) with this run's timers, when this
+    version has them (re-wrapped from the originals for every run)."""
     try:
         from sequences.phases.common import MotionGuard
     except ImportError:
         return
     for name in ("check_robot", "check_stage"):
-        fn = getattr(MotionGuard, name, None)
-        if fn is not None and not hasattr(fn, "_timed"):
-            wrapped = timers.wrap("safety", fn)
-            wrapped._timed = True  # type: ignore[attr-defined]
-            setattr(MotionGuard, name, wrapped)
+        fn = _GUARD_ORIGINALS.setdefault(name, getattr(MotionGuard, name, None))
+        if fn is not None:
+            setattr(MotionGuard, name, timers.wrap("safety", fn))
+
+
+#: fields are drawn with α (eq. 12) at most this: larger ones bring the detector arm next to
+#: the sample, where the bench's keep-out limits refuse some moves (the run would fault)
+ALPHA_MAX_DEG = 100.0
 
 
 def _fields(bench: Any, n: int, seed: int) -> np.ndarray:
+    from bsdf_instrument.alignment import field_alpha
+
     char = exact_characterisation(bench.geometry)
-    return random_fields(char, n, seed=seed)
+    out, got, k = [], 0, 0
+    while got < n:
+        f = random_fields(char, 2 * (n - got) + 16, seed=seed + 1000 * k)
+        f = f[field_alpha(*f.T) <= np.radians(ALPHA_MAX_DEG)]
+        out.append(f)
+        got, k = got + len(f), k + 1
+    return np.concatenate(out)[:n]
 
 
 def run_once(n: int, seed: int = 1) -> dict[str, Any]:
