@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from bsdf_instrument.alignment import AlphaTable, field_alpha
 from bsdf_instrument.compensation import CompensationTable
+from bsdf_instrument.frames import Frame
 from bsdf_instrument.geometry import BenchGeometry
 from bsdf_instrument.limits import (
     Commands,
@@ -142,9 +143,9 @@ class DryRunReport:
         }
 
 
-def _planned_phase(char: Characterisation, name: str, fields: Arr,
-                   compensation: CompensationTable | None
-                   ) -> tuple[Commands | None, list[Violation]]:
+def planned_commands(char: Characterisation, name: str, fields: Arr,
+                     compensation: CompensationTable | None = None
+                     ) -> tuple[Commands | None, list[Violation]]:
     """Plan a phase's fields; fields that cannot be planned become violations."""
     f = np.asarray(fields, float).reshape(-1, 4)
     bad: list[Violation] = []
@@ -177,18 +178,20 @@ def _planned_phase(char: Characterisation, name: str, fields: Arr,
     return Commands.from_plan(plan, index=idx, phase=name), bad
 
 
-def _home_commands(geometry: BenchGeometry, char: Characterisation, name: str) -> Commands:
-    """The characterisation phase: robot at home, the stage through the characterisation betas."""
-    betas = np.asarray(geometry.characterisation_betas, float)
-    k = len(betas)
-    s3 = char.s1_in_s0.compose(geometry.home).compose(char.tool)
+def held_commands(char: Characterisation, flange: Frame, betas: ArrayLike, name: str
+                  ) -> Commands:
+    """The robot holding ``flange`` (S2 in S1) while the stage visits ``betas`` (rad)."""
+    b = np.asarray(betas, float).reshape(-1)
+    k = len(b)
+    s3 = char.s1_in_s0.compose(flange).compose(char.tool)
     rep = lambda a: np.broadcast_to(a, (k, *np.shape(a))).copy()  # noqa: E731
-    return Commands(betas, rep(geometry.home.rotation), rep(geometry.home.origin),
-                    rep(s3.rotation), rep(s3.origin), rep(np.eye(3)), np.zeros((k, 3)),
-                    np.arange(k), None, (name,) * k)
+    return Commands(b, rep(flange.rotation), rep(flange.origin), rep(s3.rotation),
+                    rep(s3.origin), rep(np.eye(3)), np.zeros((k, 3)), np.arange(k), None,
+                    (name,) * k)
 
 
-def _concat(cmds: Sequence[Commands]) -> Commands:
+def concat_commands(cmds: Sequence[Commands]) -> Commands:
+    """One command stream from consecutive chunks (motion order kept)."""
     cat = lambda name: np.concatenate([getattr(c, name) for c in cmds])  # noqa: E731
     fields = np.concatenate([np.full((len(c.beta), 4), np.nan) if c.fields is None else c.fields
                              for c in cmds])
@@ -209,13 +212,14 @@ def dry_run(
     speed_m_s: float | None = None,
     acceleration_m_s2: float | None = None,
 ) -> DryRunReport:
-    """Check a whole sequence before anything moves.
+    """Check a whole sequence before anything moves, with a simple motion model.
 
     ``phases``: (name, fields (N, 4) rad) in run order; fields ``None`` for a phase without fields
     — a name starting with ``characteris`` then means the robot at home while the stage visits the
     geometry's characterisation betas, any other such phase is counted and not checked. Commands
     are checked in the given order, the stage starting at ``beta_start`` (default: the first β).
     ``speed_m_s``/``acceleration_m_s2``: the tool speed the run will request, if known.
+    (``sequences.preflight`` describes the sequencer's own motion with the same building blocks.)
     """
     nominal = characterisation is None
     char = characterisation or nominal_characterisation(bench_geometry)
@@ -228,34 +232,56 @@ def dry_run(
         name = raw_name if seen[raw_name] == 1 else f"{raw_name}#{seen[raw_name]}"
         if fields is None:
             if name.startswith("characteris"):
-                chunks.append(_home_commands(bench_geometry, char, name))
+                chunks.append(held_commands(char, bench_geometry.home,
+                                            bench_geometry.characterisation_betas, name))
             counts.append((name, 0))
             continue
         f = np.asarray(fields, float).reshape(-1, 4)
         counts.append((name, len(f)))
-        cmds, bad = _planned_phase(char, name, f, compensation)
+        cmds, bad = planned_commands(char, name, f, compensation)
         early += bad
         if cmds is not None:
             chunks.append(cmds)
-    result: PlanCheck | None = None
-    all_cmds = _concat(chunks) if chunks else None
-    if all_cmds is not None:
-        result = check_commands(limits, char, all_cmds, beta_start=beta_start)
-    found = early + (list(result.violations) if result else [])
     if speed_m_s is not None or acceleration_m_s2 is not None:
-        found += check_speed(limits, speed_m_s, acceleration_m_s2)
-    found = in_motion_order(found, [name for name, _ in counts])
-    summaries = _summaries(counts, all_cmds, found, result, limits)
-    clearance = None
-    if limits.keep_out is not None and result is not None:
-        clearance = float(result.clearance_m.min(initial=math.inf))
-    lever = float(np.linalg.norm(char.tool.origin))
+        early += check_speed(limits, speed_m_s, acceleration_m_s2)
     planned_with = "without corrections" if compensation is None else "with the given table"
+    lever = float(np.linalg.norm(char.tool.origin))
     notes = [f"poses are planned {planned_with}; a real command differs by the "
              "characterisation's deviation from nominal and by at most the correction bound "
              f"({limits.correction_allowance_m(lever):.3g} m at the flange)"]
     if nominal:
         notes.append("nominal characterisation: re-run with the measured one after characterise")
+    return check_and_report(limits, char, counts, chunks, early, nominal=nominal,
+                            beta_start=beta_start, notes=notes)
+
+
+def check_and_report(
+    limits: SafetyLimits,
+    char: Characterisation,
+    counts: Sequence[tuple[str, int]],
+    chunks: Sequence[Commands],
+    early: Sequence[Violation],
+    *,
+    nominal: bool,
+    beta_start: float | None,
+    notes: Sequence[str],
+) -> DryRunReport:
+    """Check the command stream (chunks in motion order) and assemble the report.
+
+    ``counts``: (phase name, fields given) in run order; ``early``: violations found while
+    planning (fields that could not be planned, speeds).
+    """
+    result: PlanCheck | None = None
+    all_cmds = concat_commands(chunks) if chunks else None
+    if all_cmds is not None:
+        result = check_commands(limits, char, all_cmds, beta_start=beta_start)
+    found = list(early) + (list(result.violations) if result else [])
+    found = in_motion_order(found, [name for name, _ in counts])
+    summaries = _summaries(list(counts), all_cmds, found, result, limits)
+    clearance = None
+    if limits.keep_out is not None and result is not None:
+        clearance = float(result.clearance_m.min(initial=math.inf))
+    lever = float(np.linalg.norm(char.tool.origin))
     return DryRunReport(tuple(summaries), tuple(found), dict(result.margins) if result else {},
                         clearance, limits.correction_allowance_m(lever),
                         tuple(limits.unchecked()), nominal, tuple(notes))

@@ -19,45 +19,20 @@ from typing import Any
 
 import numpy as np
 
-from bsdf_instrument.alignment import field_alpha
-from bsdf_instrument.dryrun import DryRunReport, PhaseSummary, nominal_characterisation
+from bsdf_instrument.dryrun import (
+    DryRunReport,
+    check_and_report,
+    held_commands,
+    nominal_characterisation,
+    planned_commands,
+)
 from bsdf_instrument.frames import Frame
-from bsdf_instrument.limits import Commands, SafetyLimits, Violation, check_commands
+from bsdf_instrument.limits import Commands, SafetyLimits, Violation
 from bsdf_instrument.planning import Characterisation, plan_fields
+from bsdf_instrument.timing import DEFAULT_TIME_MODEL, BenchTimeModel
 
 DARK_BETA_RAD = math.radians(90.0)  # sequences.phases.acquire.DARK_BETA_DEG
 DEFAULT_PARK_SHIFT_M = (0.0, 0.0, 0.6)
-
-
-def _held(char: Characterisation, flange: Frame, betas: np.ndarray, phase: str) -> Commands:
-    """The robot holding ``flange`` while the stage visits ``betas``."""
-    k = len(betas)
-    s3 = char.s1_in_s0.compose(flange).compose(char.tool)
-    rep = lambda a: np.broadcast_to(a, (k, *np.shape(a))).copy()  # noqa: E731
-    return Commands(np.asarray(betas, float), rep(flange.rotation), rep(flange.origin),
-                    rep(s3.rotation), rep(s3.origin), rep(np.eye(3)), np.zeros((k, 3)),
-                    np.arange(k), None, (phase,) * k)
-
-
-def _fields(char: Characterisation, key: str, fields: np.ndarray
-            ) -> tuple[Commands | None, list[Violation]]:
-    """Plan a phase's fields; a field outside the characterised α range is a violation."""
-    f = np.asarray(fields, float).reshape(-1, 4)
-    alpha = np.asarray(field_alpha(f[:, 0], f[:, 1], f[:, 2], f[:, 3]), float)
-    lo, hi = float(char.alpha_table.alpha.min()), float(char.alpha_table.alpha.max())
-    ok = np.isfinite(alpha) & (alpha >= lo) & (alpha <= hi)
-    bad = []
-    for i in np.flatnonzero(~ok):
-        deg = tuple(round(math.degrees(a), 4) for a in f[i])
-        bad.append(Violation(
-            "alpha_range", f"{key} field {i} (θi, φi, θs, φs) = {deg} deg: α = "
-            f"{math.degrees(alpha[i]):.4g} deg is outside the characterised range "
-            f"[{math.degrees(lo):.4g}, {math.degrees(hi):.4g}] deg", math.degrees(alpha[i]),
-            math.degrees(hi), "deg", int(i), deg, key))  # type: ignore[arg-type]
-    idx = np.flatnonzero(ok)
-    if not idx.size:
-        return None, bad
-    return Commands.from_plan(plan_fields(char, f[idx]), index=idx, phase=key), bad
 
 
 def park_pose(bench: Any) -> Frame:
@@ -66,6 +41,29 @@ def park_pose(bench: Any) -> Frame:
     shift = ((bench.twin or {}).get("robot", {}) or {}).get("park_translation_m",
                                                              DEFAULT_PARK_SHIFT_M)
     return Frame(home.rotation, home.origin + np.asarray(shift, float), "S2", "S1")
+
+
+def _time_model(bench: Any, params: dict[str, Any]) -> BenchTimeModel:
+    """The time model acquire orders with: the twin's own on a twin bench, else the default."""
+    samples, nplc = int(params.get("samples", 1)), float(params.get("nplc", 1.0))
+    if bench.twin:
+        from sim.twin.params import TwinParams
+        from sim.twin.timing import time_model
+
+        return time_model(TwinParams.from_mapping(bench.twin, file=str(bench.path)),
+                          samples=samples, nplc=nplc)
+    return replace(DEFAULT_TIME_MODEL, radiometer_samples=samples, radiometer_nplc=nplc)
+
+
+def _in_visiting_order(bench: Any, char: Characterisation, key: str, fields: np.ndarray,
+                       cmds: Commands, params: dict[str, Any]) -> Commands:
+    """The acquire commands in the order the phase visits them (``order: motion|file``)."""
+    from sequences.phases.acquire import subplan, visiting_order
+
+    plan = plan_fields(char, fields[cmds.index])
+    order = visiting_order(plan, list(range(len(cmds.index))), _time_model(bench, params),
+                           str(params.get("order", "motion")))
+    return Commands.from_plan(subplan(plan, order), index=cmds.index[order], phase=key)
 
 
 def sequence_commands(bench: Any, sequence: Any, char: Characterisation
@@ -83,36 +81,27 @@ def sequence_commands(bench: Any, sequence: Any, char: Characterisation
             betas_deg = ref.params.get("betas_deg")
             betas = (np.radians(np.asarray(betas_deg, float)) if betas_deg
                      else np.asarray(g.characterisation_betas, float))
-            chunks.append(_held(char, g.home, np.r_[betas, 0.0], ref.key))
+            chunks.append(held_commands(char, g.home, np.r_[betas, 0.0], ref.key))
             counts.append((ref.key, 0))
             beta = 0.0
             continue
         if ref.fields is None:
             counts.append((ref.key, 0))
             continue
-        counts.append((ref.key, len(ref.fields)))
-        cmds, bad = _fields(char, ref.key, ref.fields)
+        fields = np.asarray(ref.fields, float).reshape(-1, 4)
+        counts.append((ref.key, len(fields)))
+        cmds, bad = planned_commands(char, ref.key, fields)
         early += bad
         if cmds is None:
             continue
         if ref.kind == "calibrate":  # robot only: the stage stays at β
             chunks.append(replace(cmds, beta=np.full(len(cmds.beta), beta)))
         else:
-            chunks.append(_held(char, park_pose(bench), np.array([DARK_BETA_RAD, 0.0]),
-                                f"{ref.key}"))
+            chunks.append(held_commands(char, park_pose(bench), [DARK_BETA_RAD, 0.0], ref.key))
+            cmds = _in_visiting_order(bench, char, ref.key, fields, cmds, dict(ref.params))
             chunks.append(cmds)
             beta = float(cmds.beta[-1])
     return counts, chunks, early
-
-
-def _concat(cmds: list[Commands]) -> Commands:
-    cat = lambda name: np.concatenate([getattr(c, name) for c in cmds])  # noqa: E731
-    fields = np.concatenate([np.full((len(c.beta), 4), np.nan) if c.fields is None else c.fields
-                             for c in cmds])
-    phase = tuple(p for c in cmds for p in (c.phase or ("",) * len(c.beta)))
-    return Commands(cat("beta"), cat("flange_R_s1"), cat("flange_t_s1"), cat("s3_R"),
-                    cat("s3_o"), cat("r_corr"), cat("t_corr"), cat("index").astype(np.int64),
-                    fields, phase)
 
 
 def preflight(bench: Any, sequence: Any, characterisation: Characterisation | None = None
@@ -123,41 +112,14 @@ def preflight(bench: Any, sequence: Any, characterisation: Characterisation | No
     nominal = characterisation is None
     char = characterisation or nominal_characterisation(bench.geometry)
     counts, chunks, early = sequence_commands(bench, sequence, char)
-    result = None
-    found = list(early)
-    all_cmds = _concat(chunks) if chunks else None
-    if all_cmds is not None:
-        result = check_commands(limits, char, all_cmds, beta_start=0.0)
-        found += list(result.violations)
-    order = {k: j for j, (k, _) in enumerate(counts)}
-    found.sort(key=lambda v: (order.get(v.phase or "", -1), -1 if v.index is None else v.index))
-    phases = []
-    for key, n in counts:
-        mine = [v for v in found if v.phase == key]
-        by_kind: dict[str, int] = {}
-        for v in mine:
-            by_kind[v.kind] = by_kind.get(v.kind, 0) + 1
-        planned, bmin, bmax, clr = 0, None, None, None
-        if all_cmds is not None and all_cmds.phase is not None and result is not None:
-            sel = np.array([p == key for p in all_cmds.phase], bool)
-            planned = int(sel.sum())
-            if planned:
-                b = np.degrees(all_cmds.beta[sel])
-                bmin, bmax = float(b.min()), float(b.max())
-                if limits.keep_out is not None:
-                    clr = float(result.clearance_m[sel].min())
-        phases.append(PhaseSummary(key, n, planned, len(mine), by_kind, bmin, bmax, clr))
-    clearance = None
-    if limits.keep_out is not None and result is not None:
-        clearance = float(result.clearance_m.min(initial=math.inf))
     lever = float(np.linalg.norm(char.tool.origin))
     notes = ["motion as the sequencer moves: characterise at home (stage through the angles and "
-             "back to 0), calibrate robot only, acquire park + dark/reference then per field; "
-             "poses planned without corrections, a real command differs by at most the "
-             f"correction bound ({limits.correction_allowance_m(lever):.3g} m at the flange)"]
+             "back to 0), calibrate robot only, acquire park + dark/reference then per field in "
+             "the phase's visiting order; poses planned without corrections, a real command "
+             "differs by at most the correction bound "
+             f"({limits.correction_allowance_m(lever):.3g} m at the flange)"]
     if nominal:
         notes.append("nominal characterisation: each move is checked again at run time with the "
                      "measured one")
-    return DryRunReport(tuple(phases), tuple(found), dict(result.margins) if result else {},
-                        clearance, limits.correction_allowance_m(lever),
-                        tuple(limits.unchecked()), nominal, tuple(notes))
+    return check_and_report(limits, char, counts, chunks, early, nominal=nominal,
+                            beta_start=0.0, notes=notes)
