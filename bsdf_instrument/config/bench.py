@@ -140,11 +140,7 @@ def load_bench(path: str | Path) -> BenchConfig:
     def file_of(key_path: PathKey) -> Document:
         return origin.get(str(key_path[0]), docs[0]) if key_path else docs[0]
 
-    faults = _fault_policies(merged, file_of)
     data = schema.validate("bench", merged, file_of)
-    for role, policy in faults.items():
-        if role in data["instruments"]:
-            data["instruments"][role]["faults"] = policy
     ctx = schema.Context(merged, file_of)
 
     def rel(key: str, value: str) -> Path:
@@ -176,23 +172,6 @@ def load_bench(path: str | Path) -> BenchConfig:
         sources=tuple(Path(d.file) for d in docs),
         safety_limits=safety,
     )
-
-
-def _fault_policies(merged: Document, file_of: Any) -> dict[str, dict[str, Any]]:
-    """Take each ``instruments.<role>.faults`` out of the document and validate it against
-    :data:`schema.FAULTS` (defaults filled); the rest of the instrument goes to the schema."""
-    out: dict[str, dict[str, Any]] = {}
-    instruments = merged.data.get("instruments") if isinstance(merged.data, dict) else None
-    if not isinstance(instruments, dict):
-        return out
-    ctx = schema.Context(merged, file_of)
-    for role, spec in instruments.items():
-        if isinstance(spec, dict) and "faults" in spec:
-            raw = spec.pop("faults")
-            if raw is not None:
-                out[str(role)] = dict(schema.FAULTS.validate(raw, ("instruments", role, "faults"),
-                                                            ctx))  # type: ignore[call-overload]
-    return out
 
 
 def _safety_limits(raw: dict[str, Any], file_of: Any) -> SafetyLimits:

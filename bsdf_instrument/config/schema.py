@@ -405,9 +405,8 @@ def _check_optics(v: dict[str, Any], path: PathKey, ctx: Context) -> None:
 
 _DEFAULT_BETAS = [10.0, 30.0, 50.0, 70.0, 90.0, 110.0, 130.0, 150.0, 170.0]
 
-#: per-instrument fault policy ``instruments.<role>.faults`` (docs/reliability.md; the bench
-#: loader validates it apart from the tree, so files.md's field table does not list it); what is
-#: not given takes the default
+#: per-instrument fault policy ``instruments.<role>.faults`` (docs/reliability.md); what is not
+#: given takes the default (``sequences.faults.FaultPolicy``)
 FAULTS = Struct({
     "beam_break_retries": Field(Num("", 0, 20, integer=True), "tracker: re-measurements after "
                                 "a beam break before pausing for the operator", default=3),
@@ -437,6 +436,8 @@ BENCH = Struct({
                         "package.module:Class", True),
         "address": Field(Text(), "VISA resource or twin:// address", default=""),
         "options": Field(Free(), "driver-specific keyword options", default={}),
+        "faults": Field(FAULTS, "fault policy of this instrument (docs/reliability.md)",
+                        default={}),
     }), "role", keys=ROLES), "instrument role -> driver and address", default={}),
     "geometry": Field(Struct({
         "s0_in_tracker": _pose("S0 in the tracker frame T (approximate: used to point the beam)"),
