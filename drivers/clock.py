@@ -66,4 +66,23 @@ class ManualClock:
             self._now += float(seconds)
 
 
+class ScaledClock(ManualClock):
+    """Virtual time that really waits ``scale`` seconds per virtual second (``scale`` < 1 is
+    faster than life). Lets a person (or a test that must kill a run mid-way) watch the twin
+    work at a chosen speed; virtual time still advances by exactly what was asked. ``epoch``
+    defaults to the wall time at creation."""
+
+    def __init__(self, scale: float, start: float = 0.0, epoch: float | None = None) -> None:
+        if not scale > 0:
+            raise ValueError(f"the time scale must be positive, got {scale}")
+        super().__init__(start, time.time() if epoch is None else epoch)
+        self.scale = float(scale)
+
+    def advance(self, seconds: float) -> None:
+        if seconds <= 0:
+            return
+        time.sleep(seconds * self.scale)
+        super().advance(seconds)
+
+
 SYSTEM_CLOCK = SystemClock()

@@ -17,13 +17,12 @@ import json
 import secrets
 import sys
 import threading
-import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from drivers.clock import SYSTEM_CLOCK, Clock
+from drivers.clock import SYSTEM_CLOCK, Clock, ScaledClock
 from drivers.errors import ConfigurationError
 from drivers.interfaces import Instrument
 from sequences import logs
@@ -34,39 +33,6 @@ DEFAULT_BENCH = "csl-config1"
 METADATA_FILE = "metadata.json"
 RESUMABLE = ("created", "running", "paused", "aborted", "faulted")
 
-
-# --- clocks --------------------------------------------------------------------------------
-class ScaledClock:
-    """Virtual time that really waits ``scale`` seconds per virtual second (``scale`` < 1 is
-    faster than life). Lets a person (or a test that must kill a run mid-way) watch the twin
-    work at a chosen speed; virtual time still advances by exactly what was asked."""
-
-    def __init__(self, scale: float, start: float = 0.0, epoch: float | None = None) -> None:
-        if not scale > 0:
-            raise ConfigurationError("the time scale must be positive", field="--time-scale",
-                                     value=scale)
-        self.scale = float(scale)
-        self._now = float(start)
-        self._epoch = time.time() if epoch is None else float(epoch)
-        self._lock = threading.Lock()
-
-    def monotonic(self) -> float:
-        with self._lock:
-            return self._now
-
-    def time(self) -> float:
-        with self._lock:
-            return self._epoch + self._now
-
-    def sleep(self, seconds: float) -> None:
-        if seconds <= 0:
-            return
-        time.sleep(seconds * self.scale)
-        with self._lock:
-            self._now += float(seconds)
-
-    def advance(self, seconds: float) -> None:
-        self.sleep(seconds)
 
 
 # --- building the bench --------------------------------------------------------------------
@@ -152,10 +118,18 @@ def build_instruments(bench: Any, *, twin: Any, clock: Clock) -> dict[str, Instr
     return out
 
 
+def _scaled_clock(time_scale: float) -> ScaledClock:
+    try:
+        return ScaledClock(time_scale)
+    except ValueError:
+        raise ConfigurationError("the time scale must be positive", field="--time-scale",
+                                 value=time_scale) from None
+
+
 def _clock_and_twin(bench: Any, seed: int, time_scale: float | None) -> tuple[Clock, Any]:
     if not uses_twin(bench):
         return SYSTEM_CLOCK, None
-    scaled = ScaledClock(time_scale) if time_scale else None
+    scaled = _scaled_clock(time_scale) if time_scale else None
     twin = build_twin(bench, seed, scaled)
     clock = getattr(twin, "clock", None) or scaled
     if clock is None:

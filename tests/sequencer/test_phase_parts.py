@@ -12,11 +12,11 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from bsdf_instrument.compensation import CompensationTable
+from drivers.clock import ScaledClock
 from drivers.errors import ConfigurationError
 from sequences.phases.acquire import neighbour_error_rad
 from sequences.phases.vectors import load_characterisation_file
 from sequences.progress import ProgressBar, format_duration
-from sequences.runner import ScaledClock
 
 GOOD = """\
 incident_s0: [-2.0, 0.0, 0.0]
@@ -82,5 +82,5 @@ def test_scaled_clock_advances_virtual_time_exactly() -> None:
     c.sleep(2.5)
     c.sleep(-1)
     assert c.monotonic() == 2.5 and c.time() == 1002.5
-    with pytest.raises(ConfigurationError):
+    with pytest.raises(ValueError, match="positive"):
         ScaledClock(0)
