@@ -55,7 +55,7 @@ from bsdf_instrument.units import ARCSEC
 from drivers.errors import CalibrationError, ConfigurationError
 from sequences import logs
 from sequences.phases import calibration_source
-from sequences.phases.common import move_robot, move_stage, park_pose
+from sequences.phases.common import motion_guard, move_robot, move_stage, park_pose
 from sequences.phases.context import PhaseRef, RunContext
 
 DARK_BETA_DEG = 90.0
@@ -198,8 +198,6 @@ def _range(params: dict[str, Any]) -> float | None:
 
 
 def run(ctx: RunContext, phase: PhaseRef) -> None:
-    from bsdf_instrument.store import PointRecord
-
     if phase.fields is None:
         raise ConfigurationError("acquire needs fields or a grid", field=f"phases.{phase.key}")
     fields = np.asarray(phase.fields, float)
@@ -260,12 +258,37 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
     bar.set_forecast(forecast, ctx.clock.monotonic,
                      "twin time" if twin is not None else "bench time")
     loop_start = time.perf_counter()
-    for i in visit:
-        i = int(i)
+    guard = motion_guard(ctx)
+    if guard is not None and visit.size:  # every move of the order at once, measured geometry
+        verified = guard.verify_plan(ctx, plan.flange_rotation_s1[visit],
+                                     plan.flange_translation_s1[visit], plan.beta[visit])
+        ctx.log.info("acquisition_moves_verified", moves=int(visit.size), clear=verified)
+    try:
+        _acquire_points(ctx, phase, plan, visit, ref, samples, omega, angles, betas, controls,
+                        rel_angles, bar)
+    finally:
+        if guard is not None:
+            guard.plan = None
+    bar.close()
+    ctx.summary.setdefault("acquire_loop_wall_s", {})[phase.key] = time.perf_counter() - loop_start
+    ctx.summary["bsdf_vs_true"] = compare_with_truth(ctx.store.points(phase=phase.key))
+    ctx.log.info("acquired", points=ctx.summary["points"][phase.key], planned=len(fields))
+
+
+def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np.ndarray,
+                    ref: dict[str, float], samples: int, omega: float, angles: list[Any],
+                    betas: list[float], controls: list[float], rel_angles: list[float],
+                    bar: Any) -> None:
+    """Per field in visiting order: move (command k of the guard's verified plan), read, BSDF
+    and its 1σ, store, log."""
+    from bsdf_instrument.store import PointRecord
+
+    twin = ctx.twin
+    for k, i in enumerate(visit.tolist()):
         th_i, ph_i, th_s, ph_s = angles[i]
         with logs.bound(field=i):
-            move_robot(ctx, *plan.pose(i))
-            beta = move_stage(ctx, betas[i])
+            move_robot(ctx, *plan.pose(i), planned=k)
+            beta = move_stage(ctx, betas[i], planned=k)
             mean, sem, n, t = _read(ctx, samples)
             s_scat = mean - ref["s_dark"]
             s_scat_std = math.hypot(sem, ref["s_dark_std"])
@@ -285,10 +308,6 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
                           true_bsdf=true, beta_deg=math.degrees(beta), readings=n)
         ctx.summary["points"][phase.key] += 1
         bar.advance()
-    bar.close()
-    ctx.summary.setdefault("acquire_loop_wall_s", {})[phase.key] = time.perf_counter() - loop_start
-    ctx.summary["bsdf_vs_true"] = compare_with_truth(ctx.store.points(phase=phase.key))
-    ctx.log.info("acquired", points=ctx.summary["points"][phase.key], planned=len(fields))
 
 
 def compare_with_truth(points: list[Any]) -> dict[str, Any] | None:

@@ -1,6 +1,14 @@
 """Actions the phases share: measure SMRs (averaged, retried on beam breaks), move the robot and
 the stage with a checkpoint around each move and the safety limits checked before each move
-(:class:`MotionGuard`), and the park pose used for the source reference."""
+(:class:`MotionGuard`), and the park pose used for the source reference.
+
+Per-move checks of a whole plan: :meth:`MotionGuard.verify_plan` checks every move of an ordered
+plan at once (vectorised :func:`~bsdf_instrument.limits.check_commands`, with the run's
+characterisation) and remembers the verified commands; a move then passes the guard on an exact
+equality test when it is the verified command ``k`` *and* the guard's state is the one verified
+(same characterisation and limits, stage at the verified start angle, for a stage move the
+verified pose held). Any other move — not in the plan, different pose or β, after a failed move,
+a resumed or recomputed plan — gets the full check as before."""
 
 from __future__ import annotations
 
@@ -14,8 +22,10 @@ from numpy.typing import NDArray
 
 from bsdf_instrument.frames import Frame
 from bsdf_instrument.limits import (
+    Commands,
     SafetyLimits,
     Violation,
+    check_commands,
     check_pose,
     check_speed,
     check_stage,
@@ -29,6 +39,8 @@ from sequences.phases.context import RunContext
 
 Arr = NDArray[np.float64]
 BEAM_RETRIES = 3
+#: commands per vectorised keep-out check in :meth:`MotionGuard.verify_plan` (bounds its memory)
+VERIFY_CHUNK = 2048
 #: where the sample goes for the source reference when the bench is not the twin: the home pose
 #: shifted along S1's +z (the twin's default); a bench file cannot name it yet (see docs).
 DEFAULT_PARK_SHIFT_M = (0.0, 0.0, 0.6)
@@ -76,6 +88,30 @@ def measure_smrs(ctx: RunContext, names: Sequence[str], near: Arr, samples: int)
     return SmrMeasurement(tuple(names), pts, sigma)
 
 
+@dataclass(frozen=True, eq=False)
+class VerifiedPlan:
+    """Moves checked in advance by :meth:`MotionGuard.verify_plan`, in motion order: command k
+    is the robot moving to flange (``rotation[k]``, ``translation[k]``) with the stage at
+    ``beta_from[k]``, then the stage turning from ``beta_from[k]`` to ``beta[k]`` with that pose
+    held. The commands are compared bit for bit (``tobytes``); ``ok[k]`` is False where the
+    check found a violation (that move gets the full check, which raises)."""
+
+    char: Any
+    limits: SafetyLimits
+    rotation: Arr
+    translation: Arr
+    beta_from: Arr
+    beta: Arr
+    ok: NDArray[np.bool_]
+
+    def matches(self, k: int, rotation: Arr, translation: Arr, beta_from: float) -> bool:
+        """Command k clear, with exactly this pose and the stage starting at ``beta_from``."""
+        return bool(0 <= k < len(self.ok) and self.ok[k] and beta_from == self.beta_from[k]
+                    and self.rotation[k].tobytes() == np.asarray(rotation, float).tobytes()
+                    and self.translation[k].tobytes()
+                    == np.asarray(translation, float).tobytes())
+
+
 @dataclass
 class MotionGuard:
     """The bench's safety limits applied to every move as it is commanded (after the preflight
@@ -92,6 +128,9 @@ class MotionGuard:
     beta: float | None = None
     flange: tuple[Arr, Arr] | None = None
     checked: int = 0
+    #: moves passed on the equality test with the verified plan (a subset of ``checked``)
+    verified_moves: int = 0
+    plan: VerifiedPlan | None = field(default=None, repr=False)
     _nominal: Any = field(default=None, repr=False)
 
     def char(self, ctx: RunContext) -> Any:
@@ -141,7 +180,67 @@ class MotionGuard:
             except Exception:
                 self.flange = None
 
-    def check_robot(self, ctx: RunContext, rotation: Arr, translation: Arr) -> None:
+    def verify_plan(self, ctx: RunContext, rotations: Arr, translations: Arr, betas: Arr) -> int:
+        """Check the ordered moves (flange rotations (N,3,3), translations (N,3) S2 in S1, stage
+        angles (N,) rad; each point: robot, then stage) from the guard's current β at once, and
+        remember them (:class:`VerifiedPlan`). Returns how many moves were verified clear; the
+        others keep the full per-move check. Nothing when the bench has no geometry or the
+        stage angle is unknown."""
+        self.plan = None
+        if self.geometry is None:
+            return 0
+        self._refresh(ctx)
+        if self.beta is None:
+            return 0
+        char = self.char(ctx)
+        R = np.ascontiguousarray(np.asarray(rotations, float).reshape(-1, 3, 3))
+        t = np.ascontiguousarray(np.asarray(translations, float).reshape(-1, 3))
+        b = np.ascontiguousarray(np.asarray(betas, float).reshape(-1))
+        n = len(b)
+        # S3 placed exactly as the per-move check places it (_placed), vectorised
+        R1, o1 = char.s1_in_s0.rotation, char.s1_in_s0.origin
+        Rt, ot = char.tool.rotation, char.tool.origin
+        R2 = R1 @ R
+        s3_R, s3_o = R2 @ Rt, o1 + t @ R1.T + R2 @ ot
+        ok = np.zeros(n, bool)
+        b_from = np.concatenate([[self.beta], b[:-1]]) if n else np.zeros(0)
+        for s in range(0, n, VERIFY_CHUNK):
+            e = min(n, s + VERIFY_CHUNK)
+            k = e - s
+            cmds = Commands(b[s:e], R[s:e], t[s:e], s3_R[s:e], s3_o[s:e],
+                            np.broadcast_to(np.eye(3), (k, 3, 3)), np.zeros((k, 3)),
+                            np.arange(s, e))
+            res = check_commands(self.limits, char, cmds, beta_start=float(b_from[s]))
+            good = np.ones(k, bool)
+            bad = [v.index for v in res.violations]
+            if any(i is None for i in bad):
+                good[:] = False
+            else:
+                good[np.asarray(bad, np.int64) - s] = False
+            ok[s:e] = good & np.isfinite(b[s:e]) & np.isfinite(b_from[s:e])
+        self.plan = VerifiedPlan(char, self.limits, R, t, b_from, b, ok)
+        return int(ok.sum())
+
+    def _verified(self, ctx: RunContext, k: int | None) -> VerifiedPlan | None:
+        """The verified plan when command ``k`` of it is clear and still checked against the
+        run's characterisation and these limits, else None."""
+        plan = self.plan
+        if k is None or plan is None or plan.limits is not self.limits or self.geometry is None:
+            return None
+        char = ctx.characterisation if ctx.characterisation is not None else self._nominal
+        return plan if char is plan.char else None
+
+    def check_robot(self, ctx: RunContext, rotation: Arr, translation: Arr, *,
+                    planned: int | None = None) -> None:
+        """Full check of moving the flange to (rotation, translation) at the current β — or,
+        when this is command ``planned`` of the verified plan from its verified β, the equality
+        test only."""
+        plan = self._verified(ctx, planned)
+        if (plan is not None and planned is not None and self.beta is not None
+                and plan.matches(planned, rotation, translation, self.beta)):
+            self.checked += 1
+            self.verified_moves += 1
+            return
         if self.geometry is None:
             return
         self._refresh(ctx)
@@ -152,7 +251,17 @@ class MotionGuard:
         self.checked += 1
         raise_if(found)
 
-    def check_stage(self, ctx: RunContext, beta: float) -> None:
+    def check_stage(self, ctx: RunContext, beta: float, *, planned: int | None = None) -> None:
+        """Full check of turning the stage to ``beta`` with the current pose held — or, when
+        this is command ``planned`` of the verified plan with its pose held and from its
+        verified β, the equality test only."""
+        plan = self._verified(ctx, planned)
+        if (plan is not None and planned is not None and self.beta is not None
+                and self.flange is not None and plan.matches(planned, *self.flange, self.beta)
+                and float(beta) == plan.beta[planned]):
+            self.checked += 1
+            self.verified_moves += 1
+            return
         found = check_stage(self.limits, beta)
         if self.geometry is not None:
             self._refresh(ctx)
@@ -177,15 +286,17 @@ def motion_guard(ctx: RunContext) -> MotionGuard | None:
 
 
 def move_robot(ctx: RunContext, rotation: Arr, translation: Arr, *,
-               speed: float | None = None, acceleration: float | None = None) -> Pose:
+               speed: float | None = None, acceleration: float | None = None,
+               planned: int | None = None) -> Pose:
     """Move the flange (S2 in S1) after the limit checks; checkpoint before and after (abort
-    stops a long move). ``speed``/``acceleration`` (m/s, m/s²) are refused above the limits."""
+    stops a long move). ``speed``/``acceleration`` (m/s, m/s²) are refused above the limits.
+    ``planned``: this is command k of the guard's verified plan (see :class:`MotionGuard`)."""
     robot = ctx.instrument("robot")
     ctx.checkpoint()
     guard = motion_guard(ctx)
     if guard is not None:
         raise_if(check_speed(guard.limits, speed, acceleration))
-        guard.check_robot(ctx, rotation, translation)
+        guard.check_robot(ctx, rotation, translation, planned=planned)
     kwargs = {k: v for k, v in (("speed", speed), ("acceleration", acceleration)) if v is not None}
     with logs.bound(instrument="robot"):
         if guard is not None:
@@ -197,13 +308,14 @@ def move_robot(ctx: RunContext, rotation: Arr, translation: Arr, *,
     return actual
 
 
-def move_stage(ctx: RunContext, beta: float) -> float:
-    """Turn the stage to ``beta`` (rad) after the limit checks, with a checkpoint around it."""
+def move_stage(ctx: RunContext, beta: float, *, planned: int | None = None) -> float:
+    """Turn the stage to ``beta`` (rad) after the limit checks, with a checkpoint around it.
+    ``planned``: this is command k of the guard's verified plan (see :class:`MotionGuard`)."""
     stage = ctx.instrument("stage")
     ctx.checkpoint()
     guard = motion_guard(ctx)
     if guard is not None:
-        guard.check_stage(ctx, float(beta))
+        guard.check_stage(ctx, float(beta), planned=planned)
     with logs.bound(instrument="stage"):
         if guard is not None:
             guard.beta = None

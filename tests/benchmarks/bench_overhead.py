@@ -116,7 +116,7 @@ def _time_motion_guard(timers: Timers) -> None:
         from sequences.phases.common import MotionGuard
     except ImportError:
         return
-    for name in ("check_robot", "check_stage"):
+    for name in ("check_robot", "check_stage", "verify_plan"):
         fn = _GUARD_ORIGINALS.setdefault(name, getattr(MotionGuard, name, None))
         if fn is not None:
             setattr(MotionGuard, name, timers.wrap("safety", fn))

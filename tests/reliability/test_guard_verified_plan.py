@@ -1,0 +1,98 @@
+"""The per-move guard with a plan verified in advance: a move that is exactly a verified command,
+from its verified state, passes on an equality test; every other move gets the full check."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import sequences.phases.common as common
+from bsdf_instrument.config import load_bench
+from bsdf_instrument.dryrun import nominal_characterisation
+from bsdf_instrument.planning import plan_fields
+from drivers.errors import LimitViolation
+from sequences.phases.common import MotionGuard
+from sequences.phases.context import RunContext
+from sim.resources import bench_path
+
+FIELDS = np.radians([[0, 0, 30, 180], [20, 0, 40, 180], [10, 90, 30, 0], [30, 0, 30, 180]])
+
+
+@pytest.fixture
+def setup(monkeypatch: pytest.MonkeyPatch) -> tuple[MotionGuard, RunContext, Any, list[str]]:
+    bench = load_bench(Path(bench_path("csl-config1")))
+    guard = MotionGuard(bench.safety_limits, bench.geometry, beta=0.0)
+    ctx = RunContext(bench, None, None, {}, None, None, None, lambda: None, None)
+    plan = plan_fields(nominal_characterisation(bench.geometry), FIELDS)
+    full: list[str] = []
+    pose, stage = common.check_pose, common.check_stage
+    monkeypatch.setattr(common, "check_pose", lambda *a, **k: full.append("robot") or pose(*a, **k))
+    monkeypatch.setattr(common, "check_stage",
+                        lambda *a, **k: full.append("stage") or stage(*a, **k))
+    return guard, ctx, plan, full
+
+
+def _walk(guard: MotionGuard, ctx: RunContext, plan: Any) -> None:
+    """Move as the acquire phase does: robot to pose k, then stage to β_k."""
+    for k in range(len(plan)):
+        guard.check_robot(ctx, *plan.pose(k), planned=k)
+        guard.flange = plan.pose(k)
+        guard.check_stage(ctx, float(plan.beta[k]), planned=k)
+        guard.beta = float(plan.beta[k])
+
+
+def test_verified_moves_skip_the_full_check(setup) -> None:
+    guard, ctx, plan, full = setup
+    assert guard.verify_plan(ctx, plan.flange_rotation_s1, plan.flange_translation_s1,
+                             plan.beta) == len(plan)
+    _walk(guard, ctx, plan)
+    assert full == [] and guard.verified_moves == guard.checked == 2 * len(plan)
+
+
+def test_a_move_differing_from_the_verified_plan_gets_the_full_check(setup) -> None:
+    guard, ctx, plan, full = setup
+    guard.verify_plan(ctx, plan.flange_rotation_s1, plan.flange_translation_s1, plan.beta)
+    R, t = plan.pose(0)
+    guard.check_robot(ctx, R, t + np.array([0.0, 0.0, 1e-12]), planned=0)  # recomputed pose
+    assert full == ["robot"] and guard.verified_moves == 0
+    with pytest.raises(LimitViolation, match="outside the workspace box"):
+        guard.check_robot(ctx, R, t + np.array([0.0, 0.0, 1.0]), planned=0)
+    guard.check_robot(ctx, R, t, planned=1)  # pose 0 under command 1's number
+    assert full == ["robot"] * 3
+    guard.check_robot(ctx, R, t, planned=0)
+    guard.flange = (R, t)
+    with pytest.raises(LimitViolation, match="above the stage soft limit"):
+        guard.check_stage(ctx, math.radians(179.0), planned=0)  # not the verified β
+    assert full[-1] == "stage" and guard.verified_moves == 1
+
+
+def test_a_changed_state_gets_the_full_check(setup) -> None:
+    guard, ctx, plan, full = setup
+    guard.verify_plan(ctx, plan.flange_rotation_s1, plan.flange_translation_s1, plan.beta)
+    guard.beta = 0.1  # the stage is not where the plan was verified from
+    guard.check_robot(ctx, *plan.pose(0), planned=0)
+    assert full == ["robot"]
+    guard.beta = 0.0
+    guard.flange = None  # pose unknown (a failed move): asked again, then fully checked
+    guard.check_stage(ctx, float(plan.beta[0]), planned=0)
+    assert full == ["robot", "stage"]
+    ctx.characterisation = nominal_characterisation(ctx.bench.geometry)  # another object
+    guard.beta, guard.flange = 0.0, plan.pose(0)
+    guard.check_robot(ctx, *plan.pose(0), planned=0)
+    assert full[-1] == "robot" and guard.verified_moves == 0
+
+
+def test_a_violating_command_is_not_verified_and_faults_at_its_move(setup) -> None:
+    guard, ctx, plan, full = setup
+    t = plan.flange_translation_s1.copy()
+    t[2] += [0.0, 0.0, 1.0]  # command 2 leaves the workspace box
+    assert guard.verify_plan(ctx, plan.flange_rotation_s1, t, plan.beta) == len(plan) - 1
+    guard.check_robot(ctx, plan.flange_rotation_s1[0], t[0], planned=0)
+    assert full == []
+    with pytest.raises(LimitViolation, match="outside the workspace box"):
+        guard.check_robot(ctx, plan.flange_rotation_s1[2], t[2], planned=2)
+    assert full == ["robot"]
