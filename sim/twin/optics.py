@@ -13,6 +13,7 @@ of the projected radiance cancel in this geometry).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -34,6 +35,19 @@ def angles_from_vectors(v_inc_s3: ArrayLike, v_obs_s3: ArrayLike) -> Arr:
         phi = np.mod(np.arctan2(-v[..., 0], v[..., 1]), 2 * np.pi)
         out += [theta, phi]
     return np.stack(out, axis=-1)
+
+
+def angles_from_unit_vectors(v_inc_s3: ArrayLike, v_obs_s3: ArrayLike
+                             ) -> tuple[float, float, float, float]:
+    """:func:`angles_from_vectors` of one pair of 3-vectors with scalar math (the twin's
+    per-reading path): (θi, φi, θs, φs) rad."""
+    out: list[float] = []
+    for v in (v_inc_s3, v_obs_s3):
+        x, y, z = (float(c) for c in v)
+        n = math.sqrt(x * x + y * y + z * z)
+        x, y, z = x / n, y / n, z / n
+        out += [math.acos(min(1.0, max(-1.0, z))), math.atan2(-x, y) % (2 * math.pi)]
+    return out[0], out[1], out[2], out[3]
 
 
 def lambertian(reflectance: float) -> BsdfFn:

@@ -13,6 +13,7 @@ rehearsal models (``sim.twin.rehearsal``) read and move it.
 from __future__ import annotations
 
 import dataclasses
+import math
 import threading
 from pathlib import Path
 from typing import Any
@@ -27,7 +28,12 @@ from bsdf_instrument.geometry import BenchGeometry, BenchOptics, SmrLayout
 from bsdf_instrument.planning import Characterisation, plan_fields
 from bsdf_instrument.units import ARCSEC
 from drivers.clock import Clock, ManualClock
-from sim.twin.optics import ReadingModel, angles_from_vectors, sample_bsdf, scatter_current
+from sim.twin.optics import (
+    ReadingModel,
+    angles_from_unit_vectors,
+    angles_from_vectors,
+    sample_bsdf,
+)
 from sim.twin.params import TwinParams
 from sim.twin.profile import Profile, load_profile
 from sim.twin.robot import RobotErrorModel
@@ -50,6 +56,43 @@ def sample_layout(spacing_m: float, kind: str) -> SmrLayout:
 
 def _small_rotation(rng: np.random.Generator, sigma_rad: float) -> Arr:
     return Rotation.from_rotvec(rng.normal(scale=sigma_rad, size=3)).as_matrix()
+
+
+def rotation_matrices(axis: Arr, angle: ArrayLike) -> Arr:
+    """Rodrigues: rotations (..., 3, 3) by ``angle`` (...) rad about the unit ``axis`` (3,) —
+    plain numpy (no scipy ``Rotation`` object per call)."""
+    a = np.asarray(angle, float)[..., None, None]
+    k = np.asarray(axis, float)
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(a) * K + (1.0 - np.cos(a)) * (K @ K)
+
+
+def _rotate(axis: tuple[float, float, float], angle: float,
+            v: tuple[float, float, float]) -> tuple[float, float, float]:
+    """Rodrigues on one vector with scalar math: ``v`` turned by ``angle`` about unit ``axis``."""
+    kx, ky, kz = axis
+    vx, vy, vz = v
+    c, s = math.cos(angle), math.sin(angle)
+    d = (kx * vx + ky * vy + kz * vz) * (1.0 - c)
+    return (vx * c + (ky * vz - kz * vy) * s + kx * d,
+            vy * c + (kz * vx - kx * vz) * s + ky * d,
+            vz * c + (kx * vy - ky * vx) * s + kz * d)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class TrueState:
+    """The truth of one (actual flange pose, commanded β) state, computed once: the true field
+    angles (rad), cos θi, the sample's BSDF there (sr⁻¹), whether light and detector are in
+    front of the sample, whether the sample is parked and the detector then sees the beam."""
+
+    flange: Frame
+    beta_cmd: float
+    angles: tuple[float, float, float, float]
+    cos_theta_i: float
+    bsdf: float
+    lit: bool
+    parked: bool
+    sees_beam: bool
 
 
 def _perturb(f: Frame, rng: np.random.Generator, rot_arcsec: float, pos_m: float) -> Frame:
@@ -138,7 +181,24 @@ class Twin:
         u0 = self.incident_true - (self.incident_true @ self.axis_true) * self.axis_true
         self.u0_true = u0 / np.linalg.norm(u0)  # true β = 0: looking back along the beam
         self.beta_offset = d.beta_offset_arcsec * ARCSEC
+        self._prepare_hot_path()
 
+    def _prepare_hot_path(self) -> None:
+        """Constants of the per-reading truth (unit axes as tuples, wobble in rad) and the
+        cache of the current state's truth (:meth:`true_state`)."""
+        d = self.params.detector
+        tilt = np.cross(self.u0_true, self.axis_true)
+        self._tilt_norm = float(np.linalg.norm(tilt))
+        self._tilt_unit = tilt / self._tilt_norm
+        self._axis_norm = float(np.linalg.norm(self.axis_true))
+        self._axis_unit = self.axis_true / self._axis_norm
+        self._tilt_t = tuple(float(x) for x in self._tilt_unit)
+        self._axis_t = tuple(float(x) for x in self._axis_unit)
+        self._u0_t = tuple(float(x) for x in self.u0_true)
+        self._wobble_rad = d.wobble_arcsec * ARCSEC
+        self._wobble_phase = math.radians(d.wobble_phase_deg)
+        self._s3_fixed = (self.s1_true.rotation, self.s1_true.origin, self.tool_true.rotation)
+        self._state: TrueState | None = None
     def _build_robot(self) -> None:
         r = self.params.robot
         g = self.geometry
@@ -174,7 +234,10 @@ class Twin:
     @property
     def parked(self) -> bool:
         """True when the flange is at the park pose: the sample is out of the beam."""
-        d = np.linalg.norm(self.flange_actual.origin - self.park_pose.origin)
+        return self.true_state().parked
+
+    def _parked(self, flange: Frame) -> bool:
+        d = np.linalg.norm(flange.origin - self.park_pose.origin)
         return bool(d < self.params.robot.park_tolerance_m)
 
     def s3_in_s0(self, flange: Frame | None = None) -> Frame:
@@ -196,10 +259,16 @@ class Twin:
         d = self.params.detector
         b = np.asarray(beta_cmd, float) + self.beta_offset
         w = d.wobble_arcsec * ARCSEC * np.sin(b + np.radians(d.wobble_phase_deg))
-        tilt_axis = np.cross(self.u0_true, self.axis_true)
-        W = Rotation.from_rotvec(w[..., None] * tilt_axis).as_matrix()
-        B = Rotation.from_rotvec(b[..., None] * self.axis_true).as_matrix()
+        W = rotation_matrices(self._tilt_unit, w * self._tilt_norm)
+        B = rotation_matrices(self._axis_unit, b * self._axis_norm)
         return B @ W
+
+    def _observation_scalar(self, beta_cmd: float) -> tuple[float, float, float]:
+        """:meth:`observation_true` of one commanded β with scalar math (the hot path)."""
+        b = float(beta_cmd) + self.beta_offset
+        w = self._wobble_rad * math.sin(b + self._wobble_phase)
+        v = _rotate(self._tilt_t, w * self._tilt_norm, self._u0_t)
+        return _rotate(self._axis_t, b * self._axis_norm, v)
 
     def observation_true(self, beta_cmd: ArrayLike) -> Arr:
         """True direction (S0) from the centre towards the detector at commanded β."""
@@ -277,27 +346,56 @@ class Twin:
         now = self.clock.monotonic() if t is None else t
         return s.signal_a * (1.0 + s.drift_rel_per_h * (now - self.t0) / 3600.0)
 
+    def true_state(self) -> TrueState:
+        """The truth of the current (actual flange pose, commanded β), computed once per state
+        (a move replaces ``flange_actual`` or ``beta_cmd``, so the next call recomputes)."""
+        with self.lock:
+            fl, b = self.flange_actual, self.beta_cmd
+            st = self._state
+            if st is not None and st.flange is fl and st.beta_cmd == b:
+                return st
+            R1, _, Rt = self._s3_fixed
+            R3t = (R1 @ fl.rotation @ Rt).T
+            obs = self._observation_scalar(b)
+            v_obs = R3t @ np.array(obs)
+            ti, pi, ts, ps = angles_from_unit_vectors(R3t @ self.incident_true, v_obs)
+            lit = ti < math.pi / 2 and ts < math.pi / 2
+            parked = self._parked(fl)
+            inc = self.incident_true
+            cos_beam = obs[0] * inc[0] + obs[1] * inc[1] + obs[2] * inc[2]
+            sees = math.acos(min(1.0, max(-1.0, cos_beam))) < math.radians(
+                self.params.detector.acceptance_deg)
+            st = TrueState(fl, b, (ti, pi, ts, ps), math.cos(ti),
+                           float(self.bsdf(ti, pi, ts, ps)), lit, parked, sees)
+            self._state = st
+            return st
+
     def true_angles(self, s3: Frame | None = None, beta_cmd: float | None = None) -> Arr:
-        """True (θi, φi, θs, φs) rad of the actual sample and detector."""
+        """True (θi, φi, θs, φs) rad of the actual sample and detector (of the current state
+        when no S3 placement and β are given)."""
+        if s3 is None and beta_cmd is None:
+            return np.array(self.true_state().angles)
         f = self.s3_in_s0() if s3 is None else s3
         b = self.beta_cmd if beta_cmd is None else beta_cmd
         return angles_from_vectors(f.rotation.T @ self.incident_true,
                                    f.rotation.T @ self.observation_true(b))
 
     def true_bsdf(self) -> float:
-        return float(self.bsdf(*self.true_angles()))
+        """The sample's BSDF at the true angles of the current state (sr⁻¹)."""
+        return self.true_state().bsdf
 
     def detector_current(self) -> float:
         """Noise-free photocurrent (A) now: the direct beam when the sample is parked and the
-        detector looks into the beam, else the scattered signal (eq. 1, overfilled)."""
+        detector looks into the beam, else the scattered signal (eq. 1, overfilled: zero where
+        light or detector is behind the sample)."""
         with self.lock:
-            obs = self.observation_true(self.beta_cmd)
+            st = self.true_state()
             src = self.source_signal()
-            if self.parked:
-                ang = np.arccos(np.clip(obs @ self.incident_true, -1, 1))
-                return src if ang < np.radians(self.params.detector.acceptance_deg) else 0.0
-            return float(scatter_current(src, self.optics.omega_det_sr, self.true_angles(),
-                                         self.bsdf))
+            if st.parked:
+                return src if st.sees_beam else 0.0
+            if not st.lit:
+                return 0.0
+            return src * self.optics.omega_det_sr * st.cos_theta_i * st.bsdf
 
     def radiometer_samples(self, n: int, range_a: float, nplc: float,
                            zero_corrected: bool) -> Arr:
