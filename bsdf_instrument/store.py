@@ -19,13 +19,14 @@ from __future__ import annotations
 
 import json
 import math
+import operator
 import os
 import sqlite3
 import tempfile
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 from datetime import UTC, datetime
 from pathlib import Path, PurePath
 from typing import TYPE_CHECKING, Any
@@ -83,6 +84,11 @@ class PointRecord:
 
 
 _POINT_COLUMNS = tuple(f.name for f in fields(PointRecord))
+#: the row of a point in column order, straight from its attributes (no dict, no deep copy)
+_point_row = operator.attrgetter(*_POINT_COLUMNS)
+#: one SQL text, so sqlite3's statement cache reuses the prepared statement for every point
+_INSERT_POINT = (f"INSERT OR IGNORE INTO points ({', '.join(_POINT_COLUMNS)}) "
+                 f"VALUES ({', '.join('?' * len(_POINT_COLUMNS))})")
 
 
 # --- JSON that keeps numpy arrays ----------------------------------------------------------
@@ -365,14 +371,11 @@ class RunStore:
 
     # --- points ----------------------------------------------------------------------------
     def add_point(self, point: PointRecord) -> bool:
-        """Store one point in its own transaction. False if (phase, field_index) is stored."""
-        values = asdict(point)
+        """Store one point in its own transaction (``BEGIN IMMEDIATE … COMMIT``, fsynced with
+        ``synchronous=FULL``). False if (phase, field_index) is stored."""
+        row = _point_row(point)
         with self._tx() as c:
-            cur = c.execute(
-                f"INSERT OR IGNORE INTO points ({', '.join(_POINT_COLUMNS)}) "
-                f"VALUES ({', '.join('?' * len(_POINT_COLUMNS))})",
-                tuple(values[k] for k in _POINT_COLUMNS))
-            return cur.rowcount == 1
+            return c.execute(_INSERT_POINT, row).rowcount == 1
 
     def points(self, phase: str | None = "acquire") -> list[PointRecord]:
         """Points of one phase (all phases with None), in field order."""
