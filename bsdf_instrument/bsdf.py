@@ -58,7 +58,13 @@ def bsdf_uncertainty(
     rel_angle_error: ArrayLike = 0.0,
 ) -> tuple[float | np.ndarray, float | np.ndarray]:
     """Eq. 1 with its 1σ: relative signal noises and the error model's relative angle term
-    (a fraction, e.g. from eq. 5) combined in quadrature. Returns ``(bsdf, std)``."""
+    (a fraction, e.g. from eq. 5) combined in quadrature. Returns ``(bsdf, std)``.
+
+    Plain Python numbers take a scalar path (``math``, same checks, same formulas): the
+    acquire phase calls this once per point."""
+    args = (s_scat, s_scat_std, s_src, s_src_std, omega_det, theta_i, rel_angle_error)
+    if all(type(a) is float or type(a) is int for a in args):
+        return _bsdf_uncertainty_scalar(*(float(a) for a in args))
     value = np.asarray(bsdf(s_scat, s_src, omega_det, theta_i), dtype=float)
     s = np.asarray(s_scat, float)
     src = np.asarray(s_src, float)
@@ -69,3 +75,22 @@ def bsdf_uncertainty(
     std = np.where(s != 0, np.abs(value) * rel, np.asarray(s_scat_std, float) / np.abs(src)
                    / (np.asarray(omega_det, float) * np.cos(np.asarray(theta_i, float))))
     return _out(value), _out(std)
+
+
+def _bsdf_uncertainty_scalar(s_scat: float, s_scat_std: float, s_src: float, s_src_std: float,
+                             omega_det: float, theta_i: float, rel_angle_error: float
+                             ) -> tuple[float, float]:
+    """:func:`bsdf_uncertainty` of Python floats."""
+    if not (math.isfinite(omega_det) and omega_det > 0):
+        raise ValueError(f"omega_det must be positive, got {[omega_det]} sr")
+    if not (math.isfinite(theta_i) and 0 <= theta_i < math.pi / 2):
+        raise ValueError(f"theta_i must be in [0, 90) deg, got {[math.degrees(theta_i)]} deg")
+    if s_src == 0:
+        raise ValueError("the source reference signal S_src is zero: measure the source first")
+    cos_ti = math.cos(theta_i)
+    value = s_scat / s_src / (omega_det * cos_ti)
+    if s_scat == 0:
+        return value, s_scat_std / abs(s_src) / (omega_det * cos_ti)
+    rel = math.sqrt((s_scat_std / abs(s_scat)) ** 2 + (s_src_std / abs(s_src)) ** 2
+                    + rel_angle_error ** 2)
+    return value, abs(value) * rel

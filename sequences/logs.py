@@ -193,9 +193,24 @@ def run_logging(
             h.close()
 
 
-def bound(**context: Any) -> contextlib.AbstractContextManager[None]:
-    """Bind ``phase=``, ``field=``, ``instrument=`` ... for the duration of a block."""
-    return structlog.contextvars.bound_contextvars(**context)
+class bound:  # lower case: used like a function, ``with logs.bound(field=3): ...``
+    """Bind ``phase=``, ``field=``, ``instrument=`` ... for the duration of a block.
+
+    Each key's previous value (or its absence) is restored on exit by resetting the context
+    variable's token — one ``ContextVar.set`` and one ``reset`` per key, which the acquire loop
+    does four times per point."""
+
+    __slots__ = ("_context", "_tokens")
+
+    def __init__(self, **context: Any) -> None:
+        self._context = context
+        self._tokens: Any = None
+
+    def __enter__(self) -> None:
+        self._tokens = structlog.contextvars.bind_contextvars(**self._context)
+
+    def __exit__(self, *exc: object) -> None:
+        structlog.contextvars.reset_contextvars(**self._tokens)
 
 
 def start_thread(
