@@ -3,12 +3,15 @@ the stage with a checkpoint around each move and the safety limits checked befor
 (:class:`MotionGuard`), and the park pose used for the source reference.
 
 Per-move checks of a whole plan: :meth:`MotionGuard.verify_plan` checks every move of an ordered
-plan at once (vectorised :func:`~bsdf_instrument.limits.check_commands`, with the run's
-characterisation) and remembers the verified commands; a move then passes the guard on an exact
-equality test when it is the verified command ``k`` *and* the guard's state is the one verified
-(same characterisation and limits, stage at the verified start angle, for a stage move the
-verified pose held). Any other move — not in the plan, different pose or β, after a failed move,
-a resumed or recomputed plan — gets the full check as before."""
+plan at once (the same checks as the per-move guard, vectorised: pose, stage and the keep-out
+sweep from the previous β with the new pose held — which contains the robot move's check at the
+previous β — with the run's characterisation) and remembers the verified commands; a move then
+passes the guard on an exact equality test when it is the verified command ``k`` *and* the
+guard's state is the one verified (same characterisation and limits, stage at the verified
+start angle, for a stage move the verified pose held). Any other move — not in the plan,
+different pose or β, after a failed move, a resumed or recomputed plan — gets the full check
+as before. Both keep-out computations are lower bounds of the true clearance (sampled points
+inflated by their spacing), so either passing means the move is clear."""
 
 from __future__ import annotations
 
@@ -22,10 +25,8 @@ from numpy.typing import NDArray
 
 from bsdf_instrument.frames import Frame
 from bsdf_instrument.limits import (
-    Commands,
     SafetyLimits,
     Violation,
-    check_commands,
     check_pose,
     check_speed,
     check_stage,
@@ -40,7 +41,7 @@ from sequences.phases.context import RunContext
 Arr = NDArray[np.float64]
 BEAM_RETRIES = 3
 #: commands per vectorised keep-out check in :meth:`MotionGuard.verify_plan` (bounds its memory)
-VERIFY_CHUNK = 2048
+VERIFY_CHUNK = 1024
 #: where the sample goes for the source reference when the bench is not the twin: the home pose
 #: shifted along S1's +z (the twin's default); a bench file cannot name it yet (see docs).
 DEFAULT_PARK_SHIFT_M = (0.0, 0.0, 0.6)
@@ -202,22 +203,26 @@ class MotionGuard:
         Rt, ot = char.tool.rotation, char.tool.origin
         R2 = R1 @ R
         s3_R, s3_o = R2 @ Rt, o1 + t @ R1.T + R2 @ ot
-        ok = np.zeros(n, bool)
         b_from = np.concatenate([[self.beta], b[:-1]]) if n else np.zeros(0)
-        for s in range(0, n, VERIFY_CHUNK):
-            e = min(n, s + VERIFY_CHUNK)
-            k = e - s
-            cmds = Commands(b[s:e], R[s:e], t[s:e], s3_R[s:e], s3_o[s:e],
-                            np.broadcast_to(np.eye(3), (k, 3, 3)), np.zeros((k, 3)),
-                            np.arange(s, e))
-            res = check_commands(self.limits, char, cmds, beta_start=float(b_from[s]))
-            good = np.ones(k, bool)
-            bad = [v.index for v in res.violations]
-            if any(i is None for i in bad):
-                good[:] = False
+        ok = np.isfinite(b) & np.isfinite(b_from)
+        for v in (check_pose(self.limits, R, t, s3_R, s3_o, index=np.arange(n))
+                  + check_stage(self.limits, b, index=np.arange(n))):
+            if v.index is None:  # pragma: no cover - every row is labelled
+                ok[:] = False
             else:
-                good[np.asarray(bad, np.int64) - s] = False
-            ok[s:e] = good & np.isfinite(b[s:e]) & np.isfinite(b_from[s:e])
+                ok[v.index] = False
+        if self.limits.keep_out is not None:
+            fo = t @ R1.T + o1
+            for s in range(0, n, VERIFY_CHUNK):  # pose k held, stage from β_from[k] to β[k]
+                e = min(n, s + VERIFY_CHUNK)
+                sl = slice(s, e)
+                good = ok[sl]
+                c = sweep_clearance(self.limits, char, np.where(good[:, None, None], s3_R[sl],
+                                                                np.eye(3)),
+                                    np.where(good[:, None], s3_o[sl], 0.0),
+                                    np.where(good[:, None], fo[sl], 0.0),
+                                    np.where(good, b_from[sl], 0.0), np.where(good, b[sl], 0.0))
+                ok[sl] = good & np.isfinite(c) & (c >= 0)
         self.plan = VerifiedPlan(char, self.limits, R, t, b_from, b, ok)
         return int(ok.sum())
 

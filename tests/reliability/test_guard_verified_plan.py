@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import sequences.phases.common as common
+from bsdf_instrument.alignment import field_alpha
 from bsdf_instrument.config import load_bench
 from bsdf_instrument.dryrun import nominal_characterisation
 from bsdf_instrument.planning import plan_fields
@@ -36,6 +37,22 @@ def setup(monkeypatch: pytest.MonkeyPatch) -> tuple[MotionGuard, RunContext, Any
     return guard, ctx, plan, full
 
 
+def _random_plan(bench: Any, n: int, seed: int) -> Any:
+    """``n`` random fields (θ ≤ 80°, any azimuth, α inside the characterised range), planned."""
+    char = nominal_characterisation(bench.geometry)
+    lo, hi = float(char.alpha_table.alpha.min()), float(char.alpha_table.alpha.max())
+    rng = np.random.default_rng(seed)
+    out = np.empty((0, 4))
+    while len(out) < n:
+        f = np.column_stack([rng.uniform(0, np.radians(80), 4 * n),
+                             rng.uniform(0, 2 * np.pi, 4 * n),
+                             rng.uniform(0, np.radians(80), 4 * n),
+                             rng.uniform(0, 2 * np.pi, 4 * n)])
+        a = field_alpha(*f.T)
+        out = np.vstack([out, f[(a >= lo) & (a <= hi)]])
+    return plan_fields(char, out[:n])
+
+
 def _walk(guard: MotionGuard, ctx: RunContext, plan: Any) -> None:
     """Move as the acquire phase does: robot to pose k, then stage to β_k."""
     for k in range(len(plan)):
@@ -49,6 +66,7 @@ def test_verified_moves_skip_the_full_check(setup) -> None:
     guard, ctx, plan, full = setup
     assert guard.verify_plan(ctx, plan.flange_rotation_s1, plan.flange_translation_s1,
                              plan.beta) == len(plan)
+    full.clear()  # the plan check itself uses the same checks, vectorised
     _walk(guard, ctx, plan)
     assert full == [] and guard.verified_moves == guard.checked == 2 * len(plan)
 
@@ -56,6 +74,7 @@ def test_verified_moves_skip_the_full_check(setup) -> None:
 def test_a_move_differing_from_the_verified_plan_gets_the_full_check(setup) -> None:
     guard, ctx, plan, full = setup
     guard.verify_plan(ctx, plan.flange_rotation_s1, plan.flange_translation_s1, plan.beta)
+    full.clear()
     R, t = plan.pose(0)
     guard.check_robot(ctx, R, t + np.array([0.0, 0.0, 1e-12]), planned=0)  # recomputed pose
     assert full == ["robot"] and guard.verified_moves == 0
@@ -73,6 +92,7 @@ def test_a_move_differing_from_the_verified_plan_gets_the_full_check(setup) -> N
 def test_a_changed_state_gets_the_full_check(setup) -> None:
     guard, ctx, plan, full = setup
     guard.verify_plan(ctx, plan.flange_rotation_s1, plan.flange_translation_s1, plan.beta)
+    full.clear()
     guard.beta = 0.1  # the stage is not where the plan was verified from
     guard.check_robot(ctx, *plan.pose(0), planned=0)
     assert full == ["robot"]
@@ -91,8 +111,35 @@ def test_a_violating_command_is_not_verified_and_faults_at_its_move(setup) -> No
     t = plan.flange_translation_s1.copy()
     t[2] += [0.0, 0.0, 1.0]  # command 2 leaves the workspace box
     assert guard.verify_plan(ctx, plan.flange_rotation_s1, t, plan.beta) == len(plan) - 1
+    full.clear()
     guard.check_robot(ctx, plan.flange_rotation_s1[0], t[0], planned=0)
     assert full == []
     with pytest.raises(LimitViolation, match="outside the workspace box"):
         guard.check_robot(ctx, plan.flange_rotation_s1[2], t[2], planned=2)
     assert full == ["robot"]
+
+
+def test_the_plan_check_agrees_with_the_full_per_move_checks_keep_out_included(setup) -> None:
+    """Random fields in a random order (some sweeps take the detector arm over the holder): every
+    command the plan check leaves unverified is refused by the full per-move checks from the
+    same state (keep-out here), and a sample of the verified ones passes them."""
+    guard, ctx, _, _ = setup
+    plan = _random_plan(ctx.bench, 3000, seed=5)
+    guard.verify_plan(ctx, plan.flange_rotation_s1, plan.flange_translation_s1, plan.beta)
+    ok, b_from = guard.plan.ok.copy(), guard.plan.beta_from.copy()
+    full = MotionGuard(guard.limits, guard.geometry)
+
+    def refused(k: int) -> str | None:
+        full.beta, full.flange = float(b_from[k]), plan.pose(k)
+        try:
+            full.check_robot(ctx, *plan.pose(k))
+            full.check_stage(ctx, float(plan.beta[k]))
+        except LimitViolation as exc:
+            return str(exc)
+        return None
+
+    unverified = np.flatnonzero(~ok)
+    assert 0 < len(unverified) < 30
+    assert all("keep-out" in (refused(int(k)) or "") for k in unverified)
+    sample = np.random.default_rng(2).choice(np.flatnonzero(ok), 200, replace=False)
+    assert all(refused(int(k)) is None for k in sample)
