@@ -185,9 +185,11 @@ class SimRobot(_SimBase, RobotController):
                                   address=self.address, hint="power_on() first")
             start = self.twin.flange_cmd
             target = Frame(pose.rotation, pose.translation, "S2", "S1")
-            rel = start.rotation.T @ target.rotation
-            angle = float(np.arccos(np.clip((np.trace(rel) - 1) / 2, -1, 1)))
-            dist = float(np.linalg.norm(target.origin - start.origin))
+            # trace(R_startᵀ R_target) = Σ R_start ∘ R_target: the geodesic angle without a matmul
+            cos_angle = (float(np.vdot(start.rotation, target.rotation)) - 1.0) / 2.0
+            angle = math.acos(min(1.0, max(-1.0, cos_angle)))
+            step = target.origin - start.origin
+            dist = math.sqrt(float(step @ step))
             rp = self.twin.params.robot
             if speed is not None:
                 rp = type(rp)(**{**rp.__dict__, "linear_speed_m_s": speed})

@@ -53,9 +53,13 @@ def angles_from_unit_vectors(v_inc_s3: ArrayLike, v_obs_s3: ArrayLike
 def lambertian(reflectance: float) -> BsdfFn:
     """ρ/π everywhere (sr⁻¹)."""
 
+    value = reflectance / np.pi
+
     def f(theta_i: ArrayLike, phi_i: ArrayLike, theta_s: ArrayLike, phi_s: ArrayLike) -> Arr:
-        shape = np.broadcast_shapes(*(np.shape(a) for a in (theta_i, phi_i, theta_s, phi_s)))
-        return np.full(shape, reflectance / np.pi)
+        args = (theta_i, phi_i, theta_s, phi_s)
+        if all(type(a) is float for a in args):  # one direction (the twin's per-state truth)
+            return np.asarray(value)
+        return np.full(np.broadcast_shapes(*(np.shape(a) for a in args)), value)
 
     return f
 
