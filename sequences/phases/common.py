@@ -41,7 +41,7 @@ from sequences.phases.context import RunContext
 Arr = NDArray[np.float64]
 BEAM_RETRIES = 3
 #: commands per vectorised keep-out check in :meth:`MotionGuard.verify_plan` (bounds its memory)
-VERIFY_CHUNK = 1024
+VERIFY_CHUNK = 256
 #: where the sample goes for the source reference when the bench is not the twin: the home pose
 #: shifted along S1's +z (the twin's default); a bench file cannot name it yet (see docs).
 DEFAULT_PARK_SHIFT_M = (0.0, 0.0, 0.6)
@@ -194,35 +194,35 @@ class MotionGuard:
         if self.beta is None:
             return 0
         char = self.char(ctx)
-        R = np.ascontiguousarray(np.asarray(rotations, float).reshape(-1, 3, 3))
-        t = np.ascontiguousarray(np.asarray(translations, float).reshape(-1, 3))
-        b = np.ascontiguousarray(np.asarray(betas, float).reshape(-1))
+        # own read-only copies: what was verified cannot change under the equality test
+        R, t, b = (np.array(a, dtype=float).reshape(shape) for a, shape in
+                   ((rotations, (-1, 3, 3)), (translations, (-1, 3)), (betas, (-1,))))
+        for a in (R, t, b):
+            a.setflags(write=False)
         n = len(b)
-        # S3 placed exactly as the per-move check places it (_placed), vectorised
-        R1, o1 = char.s1_in_s0.rotation, char.s1_in_s0.origin
-        Rt, ot = char.tool.rotation, char.tool.origin
-        R2 = R1 @ R
-        s3_R, s3_o = R2 @ Rt, o1 + t @ R1.T + R2 @ ot
         b_from = np.concatenate([[self.beta], b[:-1]]) if n else np.zeros(0)
         ok = np.isfinite(b) & np.isfinite(b_from)
-        for v in (check_pose(self.limits, R, t, s3_R, s3_o, index=np.arange(n))
-                  + check_stage(self.limits, b, index=np.arange(n))):
-            if v.index is None:  # pragma: no cover - every row is labelled
-                ok[:] = False
-            else:
-                ok[v.index] = False
-        if self.limits.keep_out is not None:
-            fo = t @ R1.T + o1
-            for s in range(0, n, VERIFY_CHUNK):  # pose k held, stage from β_from[k] to β[k]
-                e = min(n, s + VERIFY_CHUNK)
-                sl = slice(s, e)
-                good = ok[sl]
-                c = sweep_clearance(self.limits, char, np.where(good[:, None, None], s3_R[sl],
-                                                                np.eye(3)),
-                                    np.where(good[:, None], s3_o[sl], 0.0),
-                                    np.where(good[:, None], fo[sl], 0.0),
-                                    np.where(good, b_from[sl], 0.0), np.where(good, b[sl], 0.0))
-                ok[sl] = good & np.isfinite(c) & (c >= 0)
+        R1, o1 = char.s1_in_s0.rotation, char.s1_in_s0.origin
+        Rt, ot = char.tool.rotation, char.tool.origin
+        for s in range(0, n, VERIFY_CHUNK):  # chunks bound the temporaries' memory
+            sl = slice(s, min(n, s + VERIFY_CHUNK))
+            idx = np.arange(sl.start, sl.stop)
+            R2 = R1 @ R[sl]  # S3 placed exactly as the per-move check places it (_placed)
+            s3_R, s3_o = R2 @ Rt, o1 + t[sl] @ R1.T + R2 @ ot
+            for v in (check_pose(self.limits, R[sl], t[sl], s3_R, s3_o, index=idx)
+                      + check_stage(self.limits, b[sl], index=idx)):
+                if v.index is None:  # pragma: no cover - every row is labelled
+                    ok[sl] = False
+                else:
+                    ok[v.index] = False
+            if self.limits.keep_out is None:
+                continue
+            good = ok[sl]  # pose k held while the stage turns from β_from[k] to β[k]
+            c = sweep_clearance(self.limits, char, np.where(good[:, None, None], s3_R, np.eye(3)),
+                                np.where(good[:, None], s3_o, 0.0),
+                                np.where(good[:, None], t[sl] @ R1.T + o1, 0.0),
+                                np.where(good, b_from[sl], 0.0), np.where(good, b[sl], 0.0))
+            ok[sl] = good & np.isfinite(c) & (c >= 0)
         self.plan = VerifiedPlan(char, self.limits, R, t, b_from, b, ok)
         return int(ok.sum())
 

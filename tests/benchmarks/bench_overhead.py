@@ -11,9 +11,13 @@ transaction per point) in a temporary folder, and the run's JSON log is written 
 ``acquire_loop_wall_s``) divided by N, median of the repeats. The breakdown times, inside that
 loop only, every ``store.add_point`` call (store), every call of the phase's logger (logging) and
 every instrument method call (instruments: the twin's back ends, i.e. its physics), every call of
-the twin's ground truth ``true_bsdf`` the phase stores beside each point (twin_truth), every
-safety check of a move (``MotionGuard``, safety); sequencer is the rest (the loop, checkpoints,
-BSDF and uncertainty, the record, the progress bar).
+the twin's ground truth ``true_bsdf`` the phase stores beside each point (twin_truth), and
+safety: every check of a move (``MotionGuard.check_robot``/``check_stage``) plus the check of
+the whole ordered plan the phase makes at the start of the loop (``MotionGuard.verify_plan``,
+also given alone as ``safety_plan_check_us``); sequencer is the rest (the loop, checkpoints,
+BSDF and uncertainty, the record, the progress bar). ``moves_checked`` and
+``moves_verified_in_advance``: the guard's moves in the run and how many of them passed on the
+equality test with the verified plan (the others — park, dark, reference — got the full check).
 ``framework_us`` = sequencer + store + logging: what a real bench would pay on top of its
 instruments' own latency. ``rss_growth_mb`` is the resident memory growth
 over the loop, ``py_blocks_growth`` the growth of Python's allocated blocks (objects kept).
@@ -73,7 +77,7 @@ class Timers:
     def __init__(self) -> None:
         self.armed = False
         self.s = {"store": 0.0, "logging": 0.0, "instruments": 0.0, "twin_truth": 0.0,
-                  "safety": 0.0}
+                  "safety": 0.0, "plan_check": 0.0}
         self.calls = {k: 0 for k in self.s}
         self.rss = [0.0, 0.0]
         self.blocks = [0, 0]
@@ -119,7 +123,8 @@ def _time_motion_guard(timers: Timers) -> None:
     for name in ("check_robot", "check_stage", "verify_plan"):
         fn = _GUARD_ORIGINALS.setdefault(name, getattr(MotionGuard, name, None))
         if fn is not None:
-            setattr(MotionGuard, name, timers.wrap("safety", fn))
+            category = "plan_check" if name == "verify_plan" else "safety"
+            setattr(MotionGuard, name, timers.wrap(category, fn))
 
 
 #: fields are drawn with α (eq. 12) at most this: larger ones bring the detector arm next to
@@ -205,12 +210,18 @@ def run_once(n: int, seed: int = 1) -> dict[str, Any]:
             log_lines = sum(1 for _ in f)
         store.close()
     loop_s = float(seq.context.summary["acquire_loop_wall_s"]["acquire"])
+    guard = getattr(seq.context, "guard", None)
     parts = {k: 1e6 * v / n for k, v in timers.s.items()}
     parts["sequencer"] = 1e6 * loop_s / n - sum(parts.values())
+    plan_check = parts.pop("plan_check")
+    parts["safety"] += plan_check
     return {
         "points": n, "stored": stored, "per_point_us": 1e6 * loop_s / n,
         "breakdown_us": {k: parts[k] for k in ("sequencer", "store", "logging", "instruments",
                                                "twin_truth", "safety")},
+        "safety_plan_check_us": plan_check,
+        "moves_checked": getattr(guard, "checked", None),
+        "moves_verified_in_advance": getattr(guard, "verified_moves", None),
         "framework_us": parts["sequencer"] + parts["store"] + parts["logging"],
         "calls_per_point": {k: v / n for k, v in timers.calls.items()},
         "loop_s": loop_s, "run_s": total_s, "log_lines": log_lines,
@@ -232,6 +243,9 @@ def main(argv: list[str] | None = None) -> int:
            "per_point_us": med, "per_point_us_all": [r["per_point_us"] for r in runs],
            "breakdown_us": rep["breakdown_us"], "framework_us": rep["framework_us"],
            "calls_per_point": rep["calls_per_point"],
+           "safety_plan_check_us": rep["safety_plan_check_us"],
+           "moves_checked": rep["moves_checked"],
+           "moves_verified_in_advance": rep["moves_verified_in_advance"],
            "rss_growth_mb": rep["rss_growth_mb"], "py_blocks_growth": rep["py_blocks_growth"],
            "stored": rep["stored"],
            "log_lines": rep["log_lines"], "run_s": rep["run_s"], "target_us": 500.0}
