@@ -13,6 +13,11 @@
    error of a field is the calibrated residual RSS the nearest-neighbour term of
    :func:`neighbour_error_rad`: a field far from every calibrated one gets a larger error.
 
+Safety: when the loop starts, every move of the visiting order is checked at once with the
+run's characterisation (:meth:`sequences.phases.common.MotionGuard.verify_plan`, logged as
+``acquisition_moves_verified``); each move then passes the guard on an exact equality test with
+its verified command and state, and gets the full check otherwise.
+
 A resumed run skips the indices already stored (``store.done_indices``) and measures a fresh
 reference and dark first: after an interruption the source may have drifted.
 
