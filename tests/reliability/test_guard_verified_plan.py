@@ -143,3 +143,19 @@ def test_the_plan_check_agrees_with_the_full_per_move_checks_keep_out_included(s
     assert all("keep-out" in (refused(int(k)) or "") for k in unverified)
     sample = np.random.default_rng(2).choice(np.flatnonzero(ok), 200, replace=False)
     assert all(refused(int(k)) is None for k in sample)
+
+
+def test_a_twin_run_verifies_its_acquisition_moves_in_advance(tmp_path: Path) -> None:
+    from sequences.runner import execute, prepare_new
+
+    prepared = prepare_new("demo", None, tmp_path / "run", seed=4)
+    out = execute(prepared, console=None)
+    assert out.state == "finished"
+    guard = prepared.sequencer.context.guard
+    points = sum(prepared.sequencer.context.summary["points"].values())
+    assert points > 0 and guard.verified_moves == 2 * points  # robot + stage of every field
+    assert guard.checked > guard.verified_moves  # the park/dark/reference moves: full checks
+    assert guard.plan is None  # dropped when the loop ends
+    lines = (tmp_path / "run" / "log.jsonl").read_text().splitlines()
+    assert any('"acquisition_moves_verified"' in ln and f'"clear": {points}' in ln
+               for ln in lines)
