@@ -170,30 +170,23 @@ class ESP301Stage(DriverFactoryMixin, RotationStage):
     def _close(self) -> None:
         self._link.close()
 
-    def connect(self) -> Identity:
-        """Open, identify (``VE?``), clear stale errors, set degrees, limits, speed, enable."""
-        with self.lock:
-            try:
-                identity = super().connect()
-                self.errors()  # stale entries from before we connected are not ours
-                self._command(f"{self.axis}SN{UNITS_DEGREES}")
-                if self.limits_rad is not None:
-                    lo, hi = (math.degrees(v) for v in self.limits_rad)
-                    self._command(f"{self.axis}SL{lo:.4f}")
-                    self._command(f"{self.axis}SR{hi:.4f}")
-                if self.velocity_deg_s is not None:
-                    vel = self._positive(self.velocity_deg_s, "velocity_deg_s")
-                    self._command(f"{self.axis}VA{vel:.4f}")
-                if self.acceleration_deg_s2 is not None:
-                    acc = self._positive(self.acceleration_deg_s2, "acceleration_deg_s2")
-                    self._command(f"{self.axis}AC{acc:.4f}")
-                    self._command(f"{self.axis}AG{acc:.4f}")
-                if self.enable_on_connect:
-                    self._command(f"{self.axis}MO")
-            except BaseException:
-                self.close()
-                raise
-            return identity
+    def _setup(self) -> None:
+        """Clear stale errors, set degrees, limits, speed and enable the axis."""
+        self.errors()  # stale entries from before we connected are not ours
+        self._command(f"{self.axis}SN{UNITS_DEGREES}")
+        if self.limits_rad is not None:
+            lo, hi = (math.degrees(v) for v in self.limits_rad)
+            self._command(f"{self.axis}SL{lo:.4f}")
+            self._command(f"{self.axis}SR{hi:.4f}")
+        if self.velocity_deg_s is not None:
+            vel = self._positive(self.velocity_deg_s, "velocity_deg_s")
+            self._command(f"{self.axis}VA{vel:.4f}")
+        if self.acceleration_deg_s2 is not None:
+            acc = self._positive(self.acceleration_deg_s2, "acceleration_deg_s2")
+            self._command(f"{self.axis}AC{acc:.4f}")
+            self._command(f"{self.axis}AG{acc:.4f}")
+        if self.enable_on_connect:
+            self._command(f"{self.axis}MO")
 
     def identify(self) -> Identity:
         with self.lock:

@@ -125,8 +125,11 @@ class RadiometerReading:
 class Instrument(ABC):
     """Common base: a named instrument at an address, connected once, closed once.
 
-    Subclasses set ``role`` and implement ``_connect``, ``_close``, ``identify`` and ``status``.
-    ``connect`` identifies the instrument (an unidentified instrument is not connected).
+    Subclasses set ``role`` and implement ``_connect``, ``_close``, ``identify`` and ``status``,
+    and may override ``_setup`` (bring the instrument to a known state after identification).
+    ``connect`` identifies the instrument (an unidentified instrument is not connected); if
+    identification or set-up fails, the link is closed again before the error propagates, so a
+    one-client server is not left occupied.
     """
 
     role: ClassVar[str] = "instrument"
@@ -141,8 +144,15 @@ class Instrument(ABC):
     def connect(self) -> Identity:
         with self.lock:
             self._connect()
-            self._identity = self.identify()
-            return self._identity
+            try:
+                identity = self.identify()
+                self._setup()
+            except BaseException:
+                with contextlib.suppress(Exception):
+                    self._close()
+                raise
+            self._identity = identity
+            return identity
 
     def close(self) -> None:
         with self.lock:
@@ -165,6 +175,9 @@ class Instrument(ABC):
 
     @abstractmethod
     def _close(self) -> None: ...
+
+    def _setup(self) -> None:  # noqa: B027 - optional hook, nothing to do by default
+        """After identification: put the instrument in a known state (units, ranges...)."""
 
     @abstractmethod
     def identify(self) -> Identity: ...

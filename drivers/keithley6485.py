@@ -168,25 +168,18 @@ class Keithley6485(DriverFactoryMixin, Radiometer):
     def _close(self) -> None:
         self._link.close()
 
-    def connect(self) -> Identity:
-        """Open, identify, reset to a known state and apply the initial range and NPLC."""
-        with self.lock:
-            try:
-                identity = super().connect()
-                self._drain_errors()  # stale entries are not ours
-                if self.reset_on_connect:
-                    self._link.write("*RST")
-                self._trigger_count = 1 if self.reset_on_connect else None
-                self._link.write("FORM:ELEM READ,UNIT,TIME,STAT")
-                self._link.write("SYST:ZCH OFF")
-                self._check_errors("reset")
-                self.line_frequency = self._query_line_frequency()
-                range_a, nplc = self._initial
-                self.configure(range_a=range_a, nplc=nplc)
-            except BaseException:
-                self.close()
-                raise
-            return identity
+    def _setup(self) -> None:
+        """Reset to a known state and apply the initial range and NPLC."""
+        self._drain_errors()  # stale entries are not ours
+        if self.reset_on_connect:
+            self._link.write("*RST")
+        self._trigger_count = 1 if self.reset_on_connect else None
+        self._link.write("FORM:ELEM READ,UNIT,TIME,STAT")
+        self._link.write("SYST:ZCH OFF")
+        self._check_errors("reset")
+        self.line_frequency = self._query_line_frequency()
+        range_a, nplc = self._initial
+        self.configure(range_a=range_a, nplc=nplc)
 
     def identify(self) -> Identity:
         with self.lock:

@@ -166,14 +166,6 @@ class EmsconTracker(DriverFactoryMixin, LaserTracker):
         self.server_version: tuple[int, int, int] | None = None
 
     # -- lifecycle --------------------------------------------------------------------------
-    def connect(self) -> Identity:
-        """Open and identify; a failed identify closes the connection again (one client!)."""
-        try:
-            return super().connect()
-        except BenchError:
-            self.transport.close()
-            raise
-
     def _connect(self) -> None:
         self.transport.open()
         self._configured = False
