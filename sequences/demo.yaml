@@ -19,8 +19,8 @@ phases:
         - [45, 0, 45, 180]
         - [70, 0, 10, 180]
         - [70, 0, 70, 180]
-      tolerance_arcsec: 20
-      max_iterations: 2
+      tolerance_arcsec: 20           # geodesic; the twin robot repeats to ~13" (|3 components|, 1σ)
+      max_iterations: 3              # a third try when a move lands on the repeatability tail
   - acquire:
       grid:
         theta_i_deg: [0, 30, 45, 70]

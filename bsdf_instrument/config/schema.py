@@ -539,7 +539,8 @@ SEQUENCE = Struct({
             "fields": _FIELDS,
             "grid": Field(GRID, "field grid"),
             "tolerance_arcsec": Field(Num("arcsec", 0, lo_open=True),
-                                      "stop iterating below this orientation error", default=20.0),
+                                      "stop iterating below this orientation error (geodesic "
+                                      "angle of R_actual·R_desired⁻¹)", default=20.0),
             "max_iterations": Field(Num("", 1, 100, integer=True), "fine-control iterations",
                                     default=3),
             "smr_samples": Field(Num("", 1, 1000, integer=True), "tracker shots per SMR",
