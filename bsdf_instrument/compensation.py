@@ -28,8 +28,12 @@ def field_keys(fields: ArrayLike) -> np.ndarray:
     f = np.asarray(fields, dtype=float)
     if f.shape[-1:] != (4,):
         raise ValueError(f"fields must have shape (..., 4) = (θi, φi, θs, φs), got {f.shape}")
-    v_inc, v_obs = field_vectors(f[..., 0], f[..., 1], f[..., 2], f[..., 3])
-    return np.concatenate([v_inc, v_obs], axis=-1)
+    return keys_from_vectors(*field_vectors(f[..., 0], f[..., 1], f[..., 2], f[..., 3]))
+
+
+def keys_from_vectors(v_inc: ArrayLike, v_obs: ArrayLike) -> np.ndarray:
+    """The 6-D keys of fields given by their eq. 11 vectors V_inc, V_obs ``(..., 3)``."""
+    return np.concatenate([np.asarray(v_inc, float), np.asarray(v_obs, float)], axis=-1)
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,14 +81,24 @@ class CompensationTable:
         ``index`` is the nearest calibrated field. ``"idw"`` blends the ``k`` nearest with weights
         1/d**power (an exact node returns its own correction).
         """
+        return self.lookup_keys(field_keys(fields), method=method, k=k, power=power)
+
+    def lookup_keys(
+        self, keys: ArrayLike, method: str = "nearest", k: int = 4, power: float = 2.0
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`lookup` for fields already turned into keys ``(..., 6)`` by
+        :func:`field_keys` (the planner has V_inc, V_obs at hand and does not recompute them)."""
         if method not in _METHODS:
             raise ValueError(f"unknown lookup method {method!r}; choose 'nearest' or 'idw'")
-        keys = field_keys(fields)
+        keys = np.asarray(keys, dtype=float)
+        if keys.shape[-1:] != (6,):
+            raise ValueError(f"field keys must have shape (..., 6), got {keys.shape}")
         lead = keys.shape[:-1]
         flat = keys.reshape(-1, 6)
         tree: cKDTree = self._tree  # type: ignore[attr-defined]
         kk = min(int(k), len(self)) if method == "idw" else 1
-        dist, idx = tree.query(flat, k=kk)
+        # workers=-1: the query splits over the cores for large batches (same result)
+        dist, idx = tree.query(flat, k=kk, workers=-1 if len(flat) >= 4096 else 1)
         dist = dist.reshape(len(flat), kk)
         idx = idx.reshape(len(flat), kk)
         nearest = idx[:, 0]

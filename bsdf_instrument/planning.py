@@ -25,8 +25,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from bsdf_instrument.alignment import AlphaTable, field_alpha, field_vectors, two_rotation_alignment
-from bsdf_instrument.compensation import CompensationTable
+from bsdf_instrument.alignment import (
+    AlphaTable,
+    angle_between,
+    field_vectors,
+    two_rotation_alignment,
+)
+from bsdf_instrument.compensation import CompensationTable, keys_from_vectors
 from bsdf_instrument.frames import Frame, FrameFit, fit_circle, fit_frame
 from bsdf_instrument.geometry import BenchGeometry
 from bsdf_instrument.rotations import orientation_error
@@ -208,12 +213,15 @@ def observation_slerp(table: AlphaTable, beta: ArrayLike) -> Arr:
             f"beta outside the characterised range [{np.degrees(nodes[0]):.6g}, "
             f"{np.degrees(nodes[-1]):.6g}] deg"
         )
+    # the arc of each node interval once (a handful), then gathered per query
+    arc = np.arctan2(np.linalg.norm(np.cross(vecs[:-1], vecs[1:]), axis=-1),
+                     np.sum(vecs[:-1] * vecs[1:], axis=-1))
+    small_arc = arc < 1e-9
+    sin_arc = np.where(small_arc, 1.0, np.sin(arc))
     j = np.clip(np.searchsorted(nodes, b, side="right") - 1, 0, len(nodes) - 2)
     t = ((b - nodes[j]) / (nodes[j + 1] - nodes[j]))[..., None]
     v0, v1 = vecs[j], vecs[j + 1]
-    omega = np.arctan2(np.linalg.norm(np.cross(v0, v1), axis=-1), np.sum(v0 * v1, -1))[..., None]
-    small = omega < 1e-9
-    so = np.where(small, 1.0, np.sin(omega))
+    omega, small, so = arc[j][..., None], small_arc[j][..., None], sin_arc[j][..., None]
     w0 = np.where(small, 1 - t, np.sin((1 - t) * omega) / so)
     w1 = np.where(small, t, np.sin(t * omega) / so)
     v = w0 * v0 + w1 * v1
@@ -235,15 +243,16 @@ def plan_fields(
     f = np.atleast_2d(np.asarray(fields, dtype=float))
     if f.ndim != 2 or f.shape[1] != 4:
         raise ValueError(f"fields must have shape (N, 4) = (θi, φi, θs, φs), got {f.shape}")
-    alpha = field_alpha(f[:, 0], f[:, 1], f[:, 2], f[:, 3])
-    beta, v_obs_s0 = _consistent_beta(char, alpha, branch)
     v_inc, v_obs = field_vectors(f[:, 0], f[:, 1], f[:, 2], f[:, 3])
+    alpha = angle_between(v_inc, v_obs)  # eq. 12 (field_alpha, without recomputing eq. 11)
+    beta, v_obs_s0 = _consistent_beta(char, alpha, branch)
     incident = np.broadcast_to(char.incident_s0, v_inc.shape)
     R_des = two_rotation_alignment(v_inc, v_obs, incident, v_obs_s0)
     o_des = np.broadcast_to(char.detector_centre_s0, (len(f), 3)).copy()
     index = None
     if compensation is not None:
-        R_corr, T_corr, index = compensation.lookup(f, method=method)
+        R_corr, T_corr, index = compensation.lookup_keys(keys_from_vectors(v_inc, v_obs),
+                                                         method=method)
         R_cmd = R_des @ R_corr
         o_cmd = o_des + T_corr
     else:
