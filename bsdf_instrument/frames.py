@@ -26,10 +26,20 @@ def _frozen(a: ArrayLike, shape: tuple[int, ...], what: str) -> np.ndarray:
     arr = np.array(a, dtype=float)
     if arr.shape != shape:
         raise ValueError(f"{what} must have shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"{what} must be finite, got {arr.tolist()}")
     arr.setflags(write=False)
     return arr
+
+
+def _rotation_defect(R: np.ndarray) -> tuple[float, float]:
+    """(max |RᵀR − I|, det R) of one finite 3×3 matrix, in Python floats: a frame is built at
+    every move, and numpy's per-call overhead is most of the cost at this size."""
+    (a, b, c), (d, e, f), (g, h, i) = R.tolist()  # columns u = (a, d, g), v, w
+    gram = (a * a + d * d + g * g - 1.0, b * b + e * e + h * h - 1.0, c * c + f * f + i * i - 1.0,
+            a * b + d * e + g * h, a * c + d * f + g * i, b * c + e * f + h * i)
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    return max(map(abs, gram)), det
 
 
 def _points(a: ArrayLike, what: str, minimum: int) -> np.ndarray:
@@ -58,7 +68,8 @@ class Frame:
     def __post_init__(self) -> None:
         R = _frozen(self.rotation, (3, 3), f"frame {self.name!r} rotation")
         o = _frozen(self.origin, (3,), f"frame {self.name!r} origin")
-        if np.abs(R.T @ R - np.eye(3)).max() > _ORTHO_TOL or np.linalg.det(R) <= 0:
+        defect, det = _rotation_defect(R)
+        if defect > _ORTHO_TOL or det <= 0:
             raise ValueError(
                 f"frame {self.name!r} rotation is not a proper rotation (orthonormal, det +1)"
             )
