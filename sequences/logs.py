@@ -1,7 +1,9 @@
 """Structured logging of a run: JSON lines to ``<run_dir>/log.jsonl`` and a human console.
 
-Every record, ours (structlog) or foreign (stdlib: pyvisa, transitions, drivers), goes through one
-pre-chain and comes out in both outputs. Each JSON line carries the same keys: ``timestamp`` (ISO,
+Our records (structlog) are rendered and written by the last processor of their chain, with no
+stdlib round trip; foreign records (stdlib: pyvisa, transitions, drivers) come in through one root
+handler and get the same keys. Both go to the same outputs: the JSON file (everything) and the
+console (warnings and errors). Each JSON line carries the same keys: ``timestamp`` (ISO,
 UTC), ``level``, ``event``, ``run_id``, ``phase``, ``field`` and ``instrument`` (null when they do
 not apply), plus the event's own data.
 
@@ -67,34 +69,133 @@ def _standard_keys(
     return event_dict
 
 
-def _pre_chain() -> list[Any]:
-    return [
-        structlog.contextvars.merge_contextvars,
-        structlog.stdlib.add_log_level,
-        structlog.stdlib.add_logger_name,
-        structlog.stdlib.ExtraAdder(),
-        structlog.processors.TimeStamper(fmt="iso", utc=True),
-        _standard_keys,
-    ]
+_LEVELS = {"debug": logging.DEBUG, "info": logging.INFO, "warning": logging.WARNING,
+           "warn": logging.WARNING, "error": logging.ERROR, "exception": logging.ERROR,
+           "critical": logging.CRITICAL, "fatal": logging.CRITICAL}
+_TIMESTAMPER = structlog.processors.TimeStamper(fmt="iso", utc=True)
+
+
+class _Output:
+    """One destination of a run's records: a stream, the lowest level it takes, its renderer.
+
+    Each record is rendered from its own copy of the event dict (renderers pop keys) and written
+    and flushed under the output's lock, so lines from several threads never interleave and a
+    crash loses at most the line being written.
+    """
+
+    __slots__ = ("_lock", "_render", "_stream", "level")
+
+    def __init__(self, stream: IO[str] | None, level: int,
+                 render: Callable[[MutableMapping[str, Any]], str]) -> None:
+        self._stream = stream  # None: sys.stderr at the time of writing
+        self.level = level
+        self._render = render
+        self._lock = threading.Lock()
+
+    def write(self, event_dict: MutableMapping[str, Any]) -> None:
+        line = self._render(dict(event_dict))
+        stream = self._stream if self._stream is not None else sys.stderr
+        with self._lock:
+            stream.write(line + "\n")
+            stream.flush()
+
+
+_outputs: tuple[_Output, ...] = ()  # the active run's outputs (replaced, never mutated)
+
+
+def _emit(level: int, event_dict: MutableMapping[str, Any]) -> None:
+    for out in _outputs or (_FALLBACK,):
+        if level >= out.level:
+            out.write(event_dict)
+
+
+def _dispatch(
+    _logger: object, method: str, event_dict: MutableMapping[str, Any]
+) -> MutableMapping[str, Any]:
+    """Last processor of our chain: write the record to the outputs, then drop it (there is no
+    stdlib round trip for our own records: that costs a LogRecord, a handler and a formatter)."""
+    _emit(_LEVELS.get(method, logging.INFO), event_dict)
+    raise structlog.DropEvent
+
+
+def _add_logger_name(
+    logger: object, _name: str, event_dict: MutableMapping[str, Any]
+) -> MutableMapping[str, Any]:
+    event_dict.setdefault("logger", getattr(logger, "name", None))
+    return event_dict
+
+
+class _NamedLogger:
+    """What our structlog loggers wrap: only a name (``_dispatch`` does the writing)."""
+
+    __slots__ = ("name",)
+
+    def __init__(self, name: str = "sequences", *_args: object) -> None:
+        self.name = name
+
+
+def _render_json(event_dict: MutableMapping[str, Any]) -> str:
+    return str(_JSON_RENDERER(None, "", structlog.processors.dict_tracebacks(None, "",
+                                                                               event_dict)))
+
+
+_JSON_RENDERER = structlog.processors.JSONRenderer(default=json_default)
+
+
+def _console_renderer(colors: bool) -> Callable[[MutableMapping[str, Any]], str]:
+    renderer = structlog.dev.ConsoleRenderer(colors=colors)
+
+    def render(event_dict: MutableMapping[str, Any]) -> str:
+        return str(renderer(None, "", _drop_empty_standard_keys(None, "", event_dict)))
+    return render
+
+
+#: outside a run, warnings and errors still reach a person, on stderr
+_FALLBACK = _Output(None, logging.WARNING, _console_renderer(colors=False))
+
+# the attributes every stdlib LogRecord has: anything else on a record came from ``extra=``
+_RECORD_ATTRS = frozenset(logging.makeLogRecord({}).__dict__) | {"message", "asctime"}
+
+
+class _ForeignHandler(logging.Handler):
+    """Records of other libraries (pyvisa, transitions, drivers using stdlib logging) into the
+    same outputs, with the same keys as ours."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            event_dict: dict[str, Any] = {"event": record.getMessage()}
+            for key, value in record.__dict__.items():
+                if key not in _RECORD_ATTRS:
+                    event_dict[key] = value
+            if record.exc_info:
+                event_dict["exc_info"] = record.exc_info
+            structlog.contextvars.merge_contextvars(None, "", event_dict)
+            event_dict["level"] = record.levelname.lower()
+            event_dict["logger"] = record.name
+            event_dict["timestamp"] = _dt.datetime.fromtimestamp(
+                record.created, tz=_dt.UTC).isoformat().replace("+00:00", "Z")
+            _emit(record.levelno, _standard_keys(None, "", event_dict))
+        except Exception:
+            self.handleError(record)
 
 
 def configure() -> None:
-    """Configure structlog once per process (stdlib integration; idempotent)."""
+    """Configure structlog once per process (idempotent)."""
     global _configured
     with _config_lock:
         if _configured:
             return
         structlog.configure(
             processors=[
-                structlog.stdlib.filter_by_level,
-                *_pre_chain(),
-                structlog.stdlib.PositionalArgumentsFormatter(),
-                structlog.processors.StackInfoRenderer(),
-                structlog.processors.UnicodeDecoder(),
-                structlog.stdlib.ProcessorFormatter.wrap_for_formatter,  # must be last
+                structlog.contextvars.merge_contextvars,
+                structlog.processors.add_log_level,
+                _add_logger_name,
+                _TIMESTAMPER,
+                _standard_keys,
+                _dispatch,  # must be last
             ],
-            logger_factory=structlog.stdlib.LoggerFactory(),
-            wrapper_class=structlog.stdlib.BoundLogger,
+            logger_factory=_NamedLogger,
+            wrapper_class=structlog.make_filtering_bound_logger(logging.DEBUG),
             cache_logger_on_first_use=True,
         )
         for name in _QUIET_LOGGERS:
@@ -105,41 +206,7 @@ def configure() -> None:
 def get_logger(name: str = "sequences") -> Any:
     """A structlog logger (configure() is called first so the chain is not frozen too early)."""
     configure()
-    return structlog.stdlib.get_logger(name)
-
-
-def _json_handler(path: Path) -> logging.Handler:
-    handler = logging.FileHandler(path, encoding="utf-8")
-    handler.setLevel(logging.DEBUG)
-    handler.setFormatter(
-        structlog.stdlib.ProcessorFormatter(
-            foreign_pre_chain=_pre_chain(),
-            processors=[
-                structlog.stdlib.ProcessorFormatter.remove_processors_meta,
-                structlog.processors.dict_tracebacks,  # JSON chain only (crashes ConsoleRenderer)
-                structlog.processors.JSONRenderer(default=json_default),
-            ],
-        )
-    )
-    return handler
-
-
-def _console_handler(stream: IO[str], level: int) -> logging.Handler:
-    handler = logging.StreamHandler(stream)
-    handler.setLevel(level)
-    isatty = getattr(stream, "isatty", None)
-    colors = bool(isatty and isatty())
-    handler.setFormatter(
-        structlog.stdlib.ProcessorFormatter(
-            foreign_pre_chain=_pre_chain(),
-            processors=[
-                structlog.stdlib.ProcessorFormatter.remove_processors_meta,
-                _drop_empty_standard_keys,
-                structlog.dev.ConsoleRenderer(colors=colors),
-            ],
-        )
-    )
-    return handler
+    return structlog.get_logger(name)
 
 
 def _drop_empty_standard_keys(
@@ -166,31 +233,33 @@ def run_logging(
     Everything goes to the file; the console gets warnings and errors only (a person watches
     the progress bars and the closing summary; ``grep`` the JSON lines for the rest).
 
-    The handlers are added to the root logger for the duration of the block and removed (and the
-    file closed) afterwards; ``run_id`` is bound in the context meanwhile.
+    The outputs (and a root handler for the stdlib records of other libraries) are active for
+    the duration of the block and closed afterwards; ``run_id`` is bound in the context
+    meanwhile.
     """
-    global _active_run_id
+    global _active_run_id, _outputs
     configure()
     path = Path(run_dir) / LOG_FILE
-    root = logging.getLogger()
-    handlers = [_json_handler(path)]
-    if console is not None:
-        handlers.append(_console_handler(console, console_level))
-    old_level = root.level
-    previous_run = _active_run_id
-    for h in handlers:
-        root.addHandler(h)
-    root.setLevel(logging.DEBUG)
-    _active_run_id = run_id
-    try:
-        with structlog.contextvars.bound_contextvars(run_id=run_id):
-            yield path
-    finally:
-        _active_run_id = previous_run
-        root.setLevel(old_level)
-        for h in handlers:
-            root.removeHandler(h)
-            h.close()
+    with open(path, "a", encoding="utf-8") as log_file:
+        outputs = [_Output(log_file, logging.DEBUG, _render_json)]
+        if console is not None:
+            isatty = getattr(console, "isatty", None)
+            outputs.append(_Output(console, console_level,
+                                   _console_renderer(colors=bool(isatty and isatty()))))
+        root = logging.getLogger()
+        handler = _ForeignHandler(logging.DEBUG)
+        old_level, previous_run, previous_outputs = root.level, _active_run_id, _outputs
+        root.addHandler(handler)
+        root.setLevel(logging.DEBUG)
+        _active_run_id, _outputs = run_id, tuple(outputs)
+        try:
+            with structlog.contextvars.bound_contextvars(run_id=run_id):
+                yield path
+        finally:
+            _active_run_id, _outputs = previous_run, previous_outputs
+            root.setLevel(old_level)
+            root.removeHandler(handler)
+            handler.close()
 
 
 class bound:  # lower case: used like a function, ``with logs.bound(field=3): ...``
