@@ -24,7 +24,7 @@ import math
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -64,6 +64,7 @@ RECIPE: tuple[str, ...] = (
     "safety_mode",
     "runtime_state",
 )
+_T = TypeVar("_T")
 _ADDRESS = re.compile(r"^TCPIP(?P<board>\d*)::(?P<host>[^:]+)::(?P<port>\d+)::SOCKET$", re.I)
 
 
@@ -273,18 +274,27 @@ class URRobot(DriverFactoryMixin, RobotController):
                 self._wait_mode({RobotMode.RUNNING}, "brake release")
 
     def _wait_mode(self, wanted: set[RobotMode], doing: str) -> RobotMode:
-        deadline = self.clock.monotonic() + self.power_on_timeout
+        def timed_out(mode: RobotMode) -> BenchError:
+            return MotionTimeout(
+                f"after {doing!r} the robot mode is still {mode.name} after "
+                f"{self.power_on_timeout:g} s (wanted {sorted(m.name for m in wanted)})",
+                instrument=self.name, address=self.address,
+                hint="check the teach pendant for popups and that the robot is in remote mode",
+            )
+        return self._poll(self.dashboard.robot_mode, lambda mode: mode in wanted,
+                          self.power_on_timeout, timed_out)
+
+    def _poll(self, read: Callable[[], _T], ok: Callable[[_T], bool], limit: float,
+              timed_out: Callable[[_T], BenchError]) -> _T:
+        """``read()`` every ``poll_interval`` until ``ok`` of its value, or raise ``timed_out``
+        of the last value after ``limit`` s (on the driver's clock)."""
+        deadline = self.clock.monotonic() + limit
         while True:
-            mode = self.dashboard.robot_mode()
-            if mode in wanted:
-                return mode
+            value = read()
+            if ok(value):
+                return value
             if self.clock.monotonic() >= deadline:
-                raise MotionTimeout(
-                    f"after {doing!r} the robot mode is still {mode.name} after "
-                    f"{self.power_on_timeout:g} s (wanted {sorted(m.name for m in wanted)})",
-                    instrument=self.name, address=self.address,
-                    hint="check the teach pendant for popups and that the robot is in remote mode",
-                )
+                raise timed_out(value)
             self.clock.sleep(self.poll_interval)
 
     # -- motion -----------------------------------------------------------------------------
@@ -358,16 +368,11 @@ class URRobot(DriverFactoryMixin, RobotController):
                              "unlock protective stop")
 
     def _wait_until(self, ok: Callable[[RobotState], bool], limit: float, doing: str) -> None:
-        deadline = self.clock.monotonic() + limit
-        while True:
-            state = self.state()
-            if ok(state):
-                return
-            if self.clock.monotonic() >= deadline:
-                raise ProtectiveStop(
-                    f"after {doing!r} the safety mode is still "
-                    f"{safety_mode_name(state.safety_mode)}",
-                    instrument=self.name, address=self.address,
-                    hint="an emergency stop needs the button released and power_on()",
-                )
-            self.clock.sleep(self.poll_interval)
+        def timed_out(state: RobotState) -> BenchError:
+            return ProtectiveStop(
+                f"after {doing!r} the safety mode is still "
+                f"{safety_mode_name(state.safety_mode)}",
+                instrument=self.name, address=self.address,
+                hint="an emergency stop needs the button released and power_on()",
+            )
+        self._poll(self.state, ok, limit, timed_out)
