@@ -169,11 +169,22 @@ def _flange_from_s3(char: Characterisation, R3: Arr, o3: Arr) -> tuple[Arr, Arr]
     """S2 in S1 for S3 placements (R3, o3) in S0, through the characterised tool (vectorised)."""
     Rt, tt = char.tool.rotation, char.tool.origin
     Rs1, ts1 = char.s1_in_s0.rotation, char.s1_in_s0.origin
-    R2_s0 = R3 @ Rt.T
-    o2_s0 = o3 - np.einsum("...ij,j->...i", R2_s0, tt)
-    R_fl = Rs1.T @ R2_s0
+    R2_s0 = _stack_times(R3, Rt.T)
+    o2_s0 = o3 - (R2_s0.reshape(-1, 3) @ tt).reshape(o3.shape)  # R2·t_tool, all rows at once
+    R_fl = np.swapaxes(_stack_times(np.swapaxes(R2_s0, -1, -2), Rs1), -1, -2)  # (R2ᵀ·Rs1)ᵀ
     t_fl = (o2_s0 - ts1) @ Rs1  # Rs1ᵀ·(o − t)
     return R_fl, t_fl
+
+
+def _stack_times(stack: Arr, M: Arr) -> Arr:
+    """``stack (..., 3, 3) @ M (3, 3)`` as one (3N × 3)·(3 × 3) product: numpy's stacked matmul
+    loops over the 3×3 matrices, a single BLAS call on the stacked rows is ~3× faster."""
+    return (np.ascontiguousarray(stack).reshape(-1, 3) @ M).reshape(stack.shape)
+
+
+#: the secant refinement of β stops when every field's α is matched to this (0.2 µarcsec): on a
+#: twin-measured table the first residual is ~1e-3", the second ~3e-8"; on an exact one, zero
+_BETA_CONVERGED_RAD = 1e-12
 
 
 def _consistent_beta(
@@ -183,7 +194,7 @@ def _consistent_beta(
 
     Interpolating α(β) and the observation vectors separately disagrees by up to ~1" between
     table nodes; a few secant steps on the vector interpolation remove that inconsistency, so
-    the two-rotation alignment can put both vectors exactly.
+    the two-rotation alignment can put both vectors exactly. The steps stop once converged.
     """
     table = char.alpha_table
     beta = table.beta_for(alpha, branch=branch)
@@ -191,9 +202,11 @@ def _consistent_beta(
     slope = np.gradient(table.alpha, table.beta)
     for _ in range(steps):
         obs = observation_slerp(table, beta)
-        got = np.arctan2(np.linalg.norm(np.cross(char.incident_s0, obs), axis=-1),
-                         obs @ char.incident_s0)
-        beta = np.clip(beta + (alpha - got) / np.interp(beta, table.beta, slope), lo, hi)
+        residual = alpha - np.arctan2(np.linalg.norm(np.cross(char.incident_s0, obs), axis=-1),
+                                      obs @ char.incident_s0)
+        if not np.any(np.abs(residual) > _BETA_CONVERGED_RAD):
+            return beta, obs  # converged: the vectors at this β are the answer
+        beta = np.clip(beta + residual / np.interp(beta, table.beta, slope), lo, hi)
     return beta, observation_slerp(table, beta)
 
 
