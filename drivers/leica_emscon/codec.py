@@ -206,6 +206,15 @@ def status_name(code: int) -> str:
         return f"status {code}"
 
 
+def command_name(code: int) -> str:
+    """``ES_C_<Name>`` for a known command, else the number."""
+    try:
+        name = Command(code).name
+        return "ES_C_" + "".join(w.capitalize() for w in name.split("_"))
+    except ValueError:
+        return f"command {code}"
+
+
 # --- unit conversion (SI <-> wire units) -----------------------------------------------------
 
 #: metres per length unit

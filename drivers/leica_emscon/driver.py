@@ -32,6 +32,7 @@ from drivers.errors import (
     ConfigurationError,
     InstrumentError,
     InstrumentFault,
+    InstrumentTimeout,
     ProtocolError,
     TransportError,
 )
@@ -62,8 +63,9 @@ from drivers.transport import VisaTransport
 #: The units the driver sets (SI, so results need no scaling).
 WIRE_UNITS = SystemUnits()
 
-#: Unsolicited packets consumed while waiting for one reply before we call the stream broken.
-MAX_SKIPPED_PACKETS = 256
+#: Unsolicited packets consumed while waiting for one reply before we call the stream broken (a
+#: backstop only: the wait's timeout ends it first; 90 s of 100 Hz reflector positions is 9000).
+MAX_SKIPPED_PACKETS = 50_000
 
 MULTI_CONNECTION_HINT = (
     "another client (Tracker Pilot, SpatialAnalyzer, a second driver) holds the emScon "
@@ -320,8 +322,8 @@ class EmsconTracker(DriverFactoryMixin, LaserTracker):
     def _start_measurement(self, target: str) -> TrackerPoint:
         try:
             return self._measure_once(target)
-        except BeamBroken:
-            self._abort_measurement()
+        except (BeamBroken, InstrumentFault):
+            self._abort_measurement()  # the server may still be measuring: stop it, drain it
             raise
 
     def _abort_measurement(self) -> None:
@@ -410,14 +412,29 @@ class EmsconTracker(DriverFactoryMixin, LaserTracker):
     ) -> Any:
         """Read packets until the reply to ``command`` (None: a SingleMeasResultT).
 
-        Events and unsolicited errors are consumed; while ``measuring`` a MeasStatus_NotReady
-        event or an ErrorResponseT ends the measurement with BeamBroken.
+        Events and unsolicited errors are consumed; an ErrorResponseT for ``command`` is that
+        command's failure (CESAPI sends ES_DT_Error instead of the reply, e.g. a failed
+        Initialize). While ``measuring`` a MeasStatus_NotReady event ends the measurement with
+        BeamBroken, and any ErrorResponseT ends it with the error its status maps to
+        (:func:`status_error`: BeamBroken for the beam-broken statuses, else InstrumentFault).
+        The whole wait is bounded by the timeout, however many unsolicited packets stream in
+        (reflector positions, when the server's settings send them).
         """
         timeout = self.timeout_s if timeout_s is None else timeout_s
         deadline = self.clock.monotonic() + timeout
+        what = "measurement" if command is None else codec.command_name(command)
         for _ in range(MAX_SKIPPED_PACKETS):
-            remaining = max(deadline - self.clock.monotonic(), 0.05)
-            packet = self._read_packet(min(remaining, timeout))
+            remaining = deadline - self.clock.monotonic()
+            if remaining <= 0:
+                raise InstrumentTimeout(
+                    f"no reply to {what} within {timeout:g} s", instrument=self.name,
+                    address=self.address, hint="check the tracker and its emScon server",
+                )
+            try:
+                packet = self._read_packet(max(remaining, 0.05))
+            except InstrumentTimeout:
+                self._resync = True  # a packet may have been cut short: re-open before the next
+                raise
             if isinstance(packet, StatusChange):
                 self._on_status_change(packet.event)
                 if measuring and packet.event == SystemStatusChange.MEAS_STATUS_NOT_READY:
@@ -429,17 +446,17 @@ class EmsconTracker(DriverFactoryMixin, LaserTracker):
                 continue
             if isinstance(packet, ErrorResponse):
                 self._events.errors.append(packet)
+                del self._events.errors[:-32]
+                if packet.status in BEAM_BROKEN_STATUSES:
+                    self._events.beam_lost = True
                 if packet.status == ResultStatus.MULTI_CONNECTIONS_NOT_ALLOWED:
                     raise self._status_error(packet.status, "connect")
-                self._events.beam_lost = True
                 if measuring:
-                    raise BeamBroken(
-                        f"measurement aborted by an unsolicited error "
-                        f"{codec.status_name(packet.status)} (code {packet.status}, "
-                        f"command {packet.command})",
-                        instrument=self.name, address=self.address,
-                        hint="re-establish the beam on the reflector and measure again",
-                    )
+                    raise self._status_error(
+                        packet.status, f"measurement aborted by an ErrorResponseT for command "
+                                       f"{codec.command_name(packet.command)}")
+                if command is not None and packet.command == command:
+                    raise self._status_error(packet.status, what)
                 continue
             if isinstance(packet, SingleMeasResult):
                 if measuring:
@@ -454,7 +471,7 @@ class EmsconTracker(DriverFactoryMixin, LaserTracker):
             if isinstance(packet, OtherPacket):
                 continue  # reflector position / nivel results: not used here
         raise self._protocol(
-            f"no reply to command {command} among {MAX_SKIPPED_PACKETS} unsolicited packets"
+            f"no reply to {what} among {MAX_SKIPPED_PACKETS} unsolicited packets"
         )
 
     def _read_packet(self, timeout_s: float) -> Packet:

@@ -254,6 +254,69 @@ def test_bad_framing_reopens_before_next_command() -> None:
     assert fake.reopened == 1
 
 
+def test_error_response_for_the_pending_command_is_its_failure_at_once() -> None:
+    """CESAPI answers a failed command with an ES_DT_Error for it (here Initialize refused with
+    10019 NotLeveledForInitialization): the wait ends there, with the status, not at the
+    timeout."""
+    script = [SET_UNITS, (ct(1), system_status(tps=4)), (ct(7), error_response(7, 10019))]
+    drv, _ = connected(script)
+    t0 = drv.clock.monotonic()
+    with pytest.raises(InstrumentFault) as info:
+        drv.initialise()
+    assert info.value.code == 10019 and "ES_C_Initialize" in str(info.value)
+    assert drv.clock.monotonic() - t0 < 1.0
+
+
+def test_error_during_measurement_maps_through_status_error() -> None:
+    """Only the beam-broken statuses are a BeamBroken (retried by the fault policy); any other
+    ErrorResponseT during a measurement (10013 SensorNotStable) is a fault with its code, and
+    the measurement is stopped on the server."""
+    script = [SET_UNITS, *CONFIGURE, (ct(49), rt(49) + error_response(49, 10013)),
+              (ct(52), rt(52))]
+    drv, fake = connected(script)
+    with pytest.raises(InstrumentFault) as info:
+        drv.measure("SMR1")
+    assert not isinstance(info.value, BeamBroken) and info.value.code == 10013
+    assert fake.written[-1] == ct(52) and not fake.script
+
+
+class StreamingTransport(FakeTransport):
+    """After the scripted replies run out, the server streams ReflectorPosResultT packets (as it
+    does when its settings say bSendReflectorPositionData), each read taking 10 ms."""
+
+    def __init__(self, clock: ManualClock, script: list[tuple[bytes, bytes]]) -> None:
+        super().__init__(script)
+        self.clock = clock
+
+    def read_exact(self, count: int, *, timeout_s: float | None = None) -> bytes:
+        if len(self.buffer) < count:
+            self.clock.sleep(0.01)
+            self.buffer += struct.pack("<iI3d", 32, 7, 1.0, 2.0, 3.0)
+        return super().read_exact(count, timeout_s=timeout_s)
+
+
+def test_streaming_unsolicited_packets_cannot_outlast_the_timeout() -> None:
+    clock = ManualClock()
+    fake = StreamingTransport(clock, [GET_TRACKER_INFO, GET_SYSTEM_STATUS])
+    drv = EmsconTracker("t", "fake", transport=fake, clock=clock, timeout_s=2.0)
+    drv.connect()
+    t0 = clock.monotonic()
+    with pytest.raises(InstrumentTimeout, match="ES_C_GetMeasurementStatusInfo within 2 s"):
+        drv.beam_locked()
+    assert 2.0 <= clock.monotonic() - t0 < 2.1  # the timeout, not a packet count, ended it
+
+
+def test_timeout_inside_a_packet_reopens_before_the_next_command() -> None:
+    """A read that times out mid-packet leaves the stream misaligned (pyvisa-py drops the partial
+    bytes): the next command starts on a fresh connection."""
+    drv, fake = connected([(ct(122), rt(122, 0, "Ii", 0, 0)[:10])])
+    with pytest.raises(InstrumentTimeout):
+        drv.beam_locked()
+    fake.script.append((ct(122), rt(122, 0, "Ii", 0, 2048)))
+    assert drv.beam_locked() is True
+    assert fake.reopened == 1
+
+
 # --- hypothesis: malformed replies ----------------------------------------------------------
 VALID_REPLIES = [TRACKER_INFO, system_status(), rt(49) + single_meas((1.0, 2.0, 3.0)),
                  ssc(25), error_response(49, 10004)]
