@@ -388,19 +388,26 @@ class Keithley6485(DriverFactoryMixin, Radiometer):
 
 
 class Keithley6487(Keithley6485):
-    """Keithley 6487: the 6485 plus a ±505 V voltage source (for biasing a photodiode)."""
+    """Keithley 6487: the 6485 plus a ±500 V voltage source (for biasing a photodiode)."""
 
     MODELS: ClassVar[tuple[str, ...]] = ("6487",)
-    MAX_VOLTS = 505.0
+    #: ``SOUR:VOLT`` amplitude bound and source ranges (Reference Manual, Table 14-5); the level
+    #: "cannot be set above voltage source range", and ``*RST`` leaves the 10 V range
+    MAX_VOLTS = 500.0
+    SOURCE_RANGES: ClassVar[tuple[float, ...]] = (10.0, 50.0, 500.0)
 
     def set_voltage(self, volts: float) -> None:
-        """Source level in volts (``SOUR:VOLT``); the output state is unchanged."""
+        """Source level in volts: the smallest source range that holds it (``SOUR:VOLT:RANG``),
+        then the level (``SOUR:VOLT``); the output state is unchanged. The 50 V and 500 V ranges
+        always need the interlock closed (the instrument then refuses to operate otherwise)."""
         v = float(volts)
         if not (math.isfinite(v) and abs(v) <= self.MAX_VOLTS):
             raise ConfigurationError(
                 f"voltage {volts!r} V is outside ±{self.MAX_VOLTS:g} V", field="volts", value=volts
             )
+        source_range = next(r for r in self.SOURCE_RANGES if abs(v) <= r)
         with self.lock:
+            self._link.write(f"SOUR:VOLT:RANG {source_range:g}")
             self._link.write(f"SOUR:VOLT {v:.4f}")
             self._check_errors("voltage level")
 

@@ -1,5 +1,6 @@
 # pyvisa-sim instrument file: Keithley 6487 picoammeter / voltage source. Same model as
-# keithley6485.yaml (see its header for the limits), plus SOUR:VOLT <V> (+-505 V) and
+# keithley6485.yaml (see its header for the limits), plus SOUR:VOLT:RANG 10|50|500,
+# SOUR:VOLT <V> (+-500 V; pyvisa-sim cannot tie the level's bound to the range) and
 # SOUR:VOLT:STAT ON|OFF, and the 6487's *IDN? string.
 spec: "1.1"
 devices:
@@ -54,11 +55,16 @@ devices:
         getter: {q: "CURR:NPLC?", r: "{:.2f}"}
         setter: {q: "CURR:NPLC {}"}
         specs: {type: float, min: 0.01, max: 6.0}
+      source_range:
+        default: "10"
+        getter: {q: "SOUR:VOLT:RANG?", r: "{}"}
+        setter: {q: "SOUR:VOLT:RANG {}"}
+        specs: {type: str, valid: ["10", "50", "500"]}
       source_voltage:
         default: 0.0
         getter: {q: "SOUR:VOLT?", r: "{:+.4E}"}
         setter: {q: "SOUR:VOLT {}"}
-        specs: {type: float, min: -505.0, max: 505.0}
+        specs: {type: float, min: -500.0, max: 500.0}
       source_output:
         default: "OFF"
         getter: {q: "SOUR:VOLT:STAT?", r: "{}"}

@@ -221,8 +221,12 @@ def test_6487_source_over_the_wire(clock: ManualClock) -> None:
         drv.safe()
         assert drv.status().state == "zero-check"  # a round trip: the writes were processed
         assert not emu.state.source_on and emu.state.zero_check
-        with pytest.raises(InstrumentFault):
-            drv.set_voltage(50.0)  # beyond the 10 V source range
+        drv.set_voltage(-30.0)  # the driver selects the 50 V range first
+        assert emu.state.source_range == 50.0 and emu.state.source_volts == -30.0
+        drv._link.write("SOUR:VOLT:RANG 10")
+        with pytest.raises(InstrumentFault):  # a level above the source range is refused
+            drv._link.write("SOUR:VOLT 30")
+            drv._check_errors("level above range")
         drv.close()
 
 

@@ -208,15 +208,21 @@ def test_wrong_model_is_refused() -> None:
 
 def test_6487_voltage_source_and_safe() -> None:
     meter, link = connected(
-        ("SOUR:VOLT -10.0000", None), ("SYST:ERR?", NOERR),
+        ("SOUR:VOLT:RANG 10", None), ("SOUR:VOLT -10.0000", None), ("SYST:ERR?", NOERR),
+        ("SOUR:VOLT:RANG 50", None), ("SOUR:VOLT 30.0000", None), ("SYST:ERR?", NOERR),
+        ("SOUR:VOLT:RANG 500", None), ("SOUR:VOLT -500.0000", None), ("SYST:ERR?", NOERR),
         ("SOUR:VOLT:STAT ON", None), ("SYST:ERR?", NOERR),
         ("SOUR:VOLT:STAT OFF", None), ("SYST:ZCH ON", None), cls=Keithley6487)
     assert isinstance(meter, Keithley6487)
-    meter.set_voltage(-10)
+    meter.set_voltage(-10)  # the smallest range that holds the level, selected first
+    meter.set_voltage(30)
+    meter.set_voltage(-500)
     meter.output(True)
     meter.safe()
     with pytest.raises(ConfigurationError):
         meter.set_voltage(600)
+    with pytest.raises(ConfigurationError):
+        meter.set_voltage(505)  # Table 14-5: amplitude -500 to 500
     link.assert_done()
 
 
