@@ -179,6 +179,19 @@ class DashboardClient:
         """The e-Series (>= 5.4) safety status name, e.g. ``NORMAL``, ``PROTECTIVE_STOP``."""
         return self._mode("safetystatus", "Safetystatus")
 
+    def is_in_remote_control(self) -> bool | None:
+        """``is in remote control`` (PolyScope >= 5.6): True or False; None when the controller
+        does not know the command (older software answers ``could not understand``)."""
+        text = self.query("is in remote control").strip()
+        if text.lower() in ("true", "false"):
+            return text.lower() == "true"
+        if text.lower().startswith("could not understand"):
+            return None
+        raise ProtocolError(
+            f"'is in remote control' reply {text!r} is not 'true' or 'false'",
+            instrument=self.name, address=self.address,
+        )
+
     # -- actions ----------------------------------------------------------------------------
     def power_on(self) -> None:
         self._expect("power on", "Powering on")

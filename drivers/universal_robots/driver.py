@@ -263,6 +263,13 @@ class URRobot(DriverFactoryMixin, RobotController):
     # -- power ------------------------------------------------------------------------------
     def power_on(self) -> None:
         with self.lock:
+            if self.dashboard.is_in_remote_control() is False:
+                raise InstrumentFault(
+                    "the robot is in local control: the URScript this driver sends to port "
+                    "30002 would be ignored without notice",
+                    code="local control", instrument=self.name, address=self.address,
+                    hint="switch the teach pendant to Remote Control, then power on again",
+                )
             mode = self.dashboard.robot_mode()
             if mode == RobotMode.RUNNING:
                 return
@@ -349,7 +356,8 @@ class URRobot(DriverFactoryMixin, RobotController):
                     f"pose not settled within {limit:g} s: {dpos * 1e3:.3f} mm and "
                     f"{math.degrees(dang) * 3600:.1f} arcsec from the target",
                     instrument=self.name, address=self.address,
-                    hint="raise the timeout or the tolerances, or check the robot's speed slider",
+                    hint="raise the timeout or the tolerances, or check the robot's speed slider "
+                         "and that the teach pendant is in Remote Control",
                 )
             self.clock.sleep(self.poll_interval)
 

@@ -224,6 +224,9 @@ class URController:
     power_on_delay: float = 1.0
     brake_release_delay: float = 0.5
     unlock_delay: float = 0.0
+    #: the teach pendant's Remote Control switch; in local control an e-Series ignores URScript
+    #: sent to the primary/secondary interfaces without telling the client
+    remote_control: bool = True
     faults: FaultInjector = field(default_factory=FaultInjector)
     script_log: list[str] = field(default_factory=list)
     script_errors: list[str] = field(default_factory=list)
@@ -379,7 +382,7 @@ class URController:
         return f"{state} <unnamed>", False  # [U] name of an interactive script program
 
     def _d_remote(self, now: float) -> tuple[str, bool]:
-        return "true", False
+        return str(self.remote_control).lower(), False
 
     def _d_restart_safety(self, now: float) -> tuple[str, bool]:
         self.model.stop(now)
@@ -425,7 +428,9 @@ class URController:
                 if cmd is None:
                     continue
                 self.script_log.append(statement)
-                if cmd.name in ("stopl", "stopj"):
+                if not self.remote_control:
+                    self.script_errors.append(f"ignored in local control: {statement!r}")
+                elif cmd.name in ("stopl", "stopj"):
                     self.model.stop(now)
                 elif not cmd.is_pose:
                     self.script_errors.append(f"joint targets are not emulated: {statement!r}")

@@ -104,7 +104,7 @@ def state(pose=HOME, *, robot_mode=7, safety_mode=1, runtime=1, speed=None) -> d
 
 
 IDENT = {"PolyscopeVersion": ["URSoftware 5.11.1.108318 (Dec 07 2021)"],
-         "get serial number": ["20205500001"]}
+         "get serial number": ["20205500001"], "is in remote control": ["true"]}
 
 
 def make_robot(dash: dict[str, list[str]] | None = None, states: list[dict] | None = None,
@@ -163,8 +163,23 @@ def test_power_on_transcript_polls_until_running():
         "power on": ["Powering on"], "brake release": ["Brake releasing"]})
     d.sent.clear()
     robot.power_on()
-    assert d.sent == ["robotmode", "power on", "robotmode", "robotmode", "brake release",
-                      "robotmode", "robotmode"]
+    assert d.sent == ["is in remote control", "robotmode", "power on", "robotmode", "robotmode",
+                      "brake release", "robotmode", "robotmode"]
+
+
+@pytest.mark.parametrize("reply", ["false", "could not understand: 'is in remote control'"])
+def test_power_on_refuses_local_control_and_accepts_software_without_the_query(reply):
+    """In local control an e-Series ignores URScript on 30002 silently: refuse before moving.
+    PolyScope < 5.6 does not know the query: no refusal then."""
+    robot, d, _, _ = make_robot({"is in remote control": [reply],
+                                 "robotmode": ["Robotmode: RUNNING"]})
+    if reply == "false":
+        with pytest.raises(InstrumentFault, match="local control") as info:
+            robot.power_on()
+        assert "Remote Control" in info.value.hint
+        assert "power on" not in d.sent
+    else:
+        robot.power_on()
 
 
 def test_power_on_refused_and_timeout():

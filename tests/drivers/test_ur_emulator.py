@@ -215,7 +215,8 @@ def test_driver_session_bytes_on_the_wire(emu):
         b"movel(p[0.3100000,-0.1000000,0.4000000,2.2000000,2.2000000,0.0000000], "
         b"a=3.0000, v=0.5000)\nstopl(2.0000)\n")
     dash = b"".join(emu.dashboard.rx_log)
-    assert dash.startswith(b"PolyscopeVersion\nget serial number\nrobotmode\npower on\n")
+    assert dash.startswith(
+        b"PolyscopeVersion\nget serial number\nis in remote control\nrobotmode\npower on\n")
     assert b"".join(emu.rtde.rx_log).startswith(b"\x00\x05V\x00\x02\x00\x03v")
 
 
@@ -332,3 +333,15 @@ def test_emulator_survives_garbage_clients(emu):
     robot.power_on()
     assert robot.fault() is None
     robot.close()
+
+
+def test_local_control_is_refused_before_any_script_is_sent(emu):
+    """In local control the controller ignores URScript on 30002 without a word (the emulator
+    too): the driver asks the Dashboard first and refuses to power on."""
+    emu.controller.remote_control = False
+    robot = _robot(emu)
+    with pytest.raises(InstrumentFault, match="local control"):
+        robot.power_on()
+    robot.close()
+    emu.controller.run_script("movel(p[0.3,0,0.4,0,3.14,0], a=1.2, v=0.25)")
+    assert emu.controller.script_errors[-1].startswith("ignored in local control")
