@@ -423,6 +423,50 @@ class _Transaction:
             self.store._lock.release()
 
 
+LOCK_FILE = ".lock"
+
+
+class RunLock:
+    """An exclusive lock on a run folder for as long as one process drives the run.
+
+    Two processes on one run would move the same instruments and mix their points (the store
+    keeps whichever came first). ``flock`` is released by the kernel when the process dies, so a
+    killed run can be resumed at once. The holder's pid is written into the lock file for the
+    refusal message. POSIX only: where ``fcntl`` is missing no lock is taken.
+    """
+
+    def __init__(self, run_dir: str | Path) -> None:
+        self.path = Path(run_dir) / LOCK_FILE
+        self._fd: int | None = None
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - not POSIX
+            return
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = os.read(fd, 64).decode("ascii", "replace").strip() or "?"
+            os.close(fd)
+            raise ConfigurationError(
+                f"another bsdf-bench process (pid {holder}) is driving this run",
+                file=str(Path(run_dir)), value=f"pid {holder}",
+                hint="wait for it to end, or stop it (Ctrl-C aborts it through safing); two "
+                     "processes would move the same instruments",
+            ) from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode("ascii"))
+        self._fd = fd
+
+    def release(self) -> None:
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            os.close(fd)  # closing the descriptor drops the flock
+
+    def __del__(self) -> None:
+        self.release()
+
+
 def build_metadata(bench: BenchConfig, sequence: SequenceConfig, run_id: str,
                    start: float) -> dict[str, Any]:
     """The ASTM E2387 items a run records (metrology.md §1.1), from the bench and sequence."""

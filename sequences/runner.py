@@ -152,6 +152,7 @@ class PreparedRun:
     metadata: dict[str, Any]
     resumed: bool
     done_before: dict[str, int] = field(default_factory=dict)
+    lock: Any = None  # the RunLock held until execute() ends
 
 
 @dataclass(frozen=True)
@@ -292,7 +293,7 @@ def prepare_new(
     ``injector``: random faults (soak, tests); ``hold_for_operator``: an operator-needed pause
     waits in-process for :meth:`Sequencer.resume` instead of ending the run ``paused``."""
     from bsdf_instrument.config import load_bench, load_sequence
-    from bsdf_instrument.store import RunStore
+    from bsdf_instrument.store import RunLock, RunStore
 
     sequence = load_sequence(sequence_file(sequence_path))
     bench = load_bench(bench_file(bench_path))
@@ -311,11 +312,13 @@ def prepare_new(
     instruments = build_instruments(bench, twin=twin, clock=clock)
     metadata = _metadata(bench, sequence, seed, time_scale, run_dir)
     store = RunStore.create(run_dir, bench, sequence, metadata)
+    lock = RunLock(run_dir)
     instruments = wrap_instruments(instruments, bench, clock=clock, record=event_recorder(store),
                                    injector=injector)
     seq = Sequencer(bench, sequence, store, instruments, clock, twin,
                     progress_stream=progress_stream, hold_for_operator=hold_for_operator)
-    return PreparedRun(run_dir, store, seq, bench, sequence, metadata, resumed=False)
+    return PreparedRun(run_dir, store, seq, bench, sequence, metadata, resumed=False,
+                       lock=lock)
 
 
 def read_metadata(run_dir: Path) -> dict[str, Any]:
@@ -341,15 +344,18 @@ def prepare_resume(
     run ``paused`` for an operator is the operator's explicit action: the robot's protective
     stop is reset on connection."""
     from bsdf_instrument.config import load_bench, load_sequence
-    from bsdf_instrument.store import RunStore
+    from bsdf_instrument.store import RunLock, RunStore
 
     run_dir = Path(run_dir)
     if not (run_dir / "run.sqlite").exists():
         raise ConfigurationError("not a run folder (no run.sqlite)", file=str(run_dir),
                                  hint="give the folder `bsdf-bench run` printed")
     metadata = read_metadata(run_dir)
+    lock = RunLock(run_dir)  # refuses a run another process is still driving
     store = RunStore.open(run_dir)
     if store.status == "finished":
+        store.close()
+        lock.release()
         raise ConfigurationError("this run is already finished", file=str(run_dir),
                                  hint="start a new run with `bsdf-bench run`")
     bench = load_bench(run_dir / "bench.yaml")
@@ -374,7 +380,7 @@ def prepare_resume(
             label = getattr(spec, "label", spec.kind)
             done[label] = len(store.done_indices(label))
     return PreparedRun(run_dir, store, seq, bench, sequence, metadata, resumed=True,
-                       done_before=done)
+                       done_before=done, lock=lock)
 
 
 def paused_for(store: Any) -> str | None:
@@ -387,6 +393,14 @@ def paused_for(store: Any) -> str | None:
 
 def execute(prepared: PreparedRun, *, console: IO[str] | None = sys.stderr) -> RunOutcome:
     """Run the sequencer inside the run's logging; return the outcome and the summary."""
+    try:
+        return _execute(prepared, console)
+    finally:
+        if prepared.lock is not None:
+            prepared.lock.release()
+
+
+def _execute(prepared: PreparedRun, console: IO[str] | None) -> RunOutcome:
     store = prepared.store
     seq = prepared.sequencer
     with logs.run_logging(prepared.run_dir, store.run_id, console=console):
@@ -415,7 +429,8 @@ def _json_safe(d: Mapping[str, Any]) -> dict[str, Any]:
 @contextlib.contextmanager
 def interrupt_aborts(seq: Sequencer, stream: IO[str] | None = None,
                      exit_now: Callable[[int], None] | None = None) -> Iterator[None]:
-    """Ctrl-C aborts the run through safing; a second Ctrl-C exits at once (status 130)."""
+    """Ctrl-C, SIGTERM (``kill``) and SIGHUP (terminal closed, ssh dropped) abort the run
+    through safing; a second signal exits at once (status 128 + signal number)."""
     import os
     import signal
 
@@ -424,22 +439,29 @@ def interrupt_aborts(seq: Sequencer, stream: IO[str] | None = None,
         return
     hits = 0
     out = stream if stream is not None else sys.stderr
+    names = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM"}
+    if hasattr(signal, "SIGHUP"):
+        names[signal.SIGHUP] = "SIGHUP"
 
     def handler(signum: int, frame: object) -> None:
         nonlocal hits
         hits += 1
+        name = names.get(signal.Signals(signum), str(signum))
+        with contextlib.suppress(OSError, ValueError):  # the terminal may be gone (SIGHUP)
+            if hits == 1:
+                out.write(f"\ninterrupt ({name}): aborting the run through safing "
+                          "(Ctrl-C again to exit at once)\n")
+            else:
+                out.write("\ninterrupt: exiting now; robot and stage may still be moving\n")
+            out.flush()
         if hits == 1:
-            out.write("\ninterrupt: aborting the run through safing "
-                      "(Ctrl-C again to exit at once)\n")
-            out.flush()
-            seq.abort("Ctrl-C")
+            seq.abort(name)
         else:
-            out.write("\ninterrupt: exiting now; robot and stage may still be moving\n")
-            out.flush()
-            (exit_now or os._exit)(130)
+            (exit_now or os._exit)(128 + int(signum))
 
-    previous = signal.signal(signal.SIGINT, handler)
+    previous = {sig: signal.signal(sig, handler) for sig in names}
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for sig, old in previous.items():
+            signal.signal(sig, old)

@@ -308,7 +308,12 @@ def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
                 s_dark=float(ref["s_dark"]), bsdf=float(value), bsdf_std=float(std),
                 orientation_error=controls[i], true_bsdf=true, time=float(t),
             )
-            ctx.store.add_point(rec)
+            if not ctx.store.add_point(rec):
+                # (phase, field) was stored already: by another process on this run folder, which
+                # the run lock prevents, or by a bug. The first measurement stands.
+                ctx.log.warning("point_already_stored", index=i)
+                bar.advance()
+                continue
             ctx.log.debug("point_stored", bsdf=float(value), bsdf_std=float(std),
                           true_bsdf=true, beta_deg=math.degrees(beta), readings=n)
         ctx.summary["points"][phase.key] += 1

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import os
 import signal
 import sqlite3
@@ -82,7 +83,24 @@ def test_first_ctrl_c_aborts_second_exits_at_once(capsys: pytest.CaptureFixture[
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
-def test_ctrl_c_during_acquisition_ends_aborted_through_safing(tmp_path: Path) -> None:
+def test_sigterm_and_sighup_abort_through_safing_too() -> None:
+    seq = _FakeSeq()
+    exits: list[int] = []
+    out = io.StringIO()
+    with interrupt_aborts(seq, stream=out, exit_now=exits.append):  # type: ignore[arg-type]
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.01)
+        os.kill(os.getpid(), signal.SIGHUP)
+        time.sleep(0.01)
+    assert seq.aborts == ["SIGTERM"] and exits == [128 + signal.SIGHUP]
+    assert "interrupt (SIGTERM): aborting the run through safing" in out.getvalue()
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # restored after the block
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_interrupt_during_acquisition_ends_aborted_through_safing(tmp_path: Path,
+                                                                  sig: signal.Signals) -> None:
     run_dir = tmp_path / "run"
     cmd = [sys.executable, "-m", "bsdf_instrument.cli.main", "run", str(DEMO), "--out",
            str(run_dir), "--time-scale", "0.01", "--quiet"]
@@ -100,7 +118,7 @@ def test_ctrl_c_during_acquisition_ends_aborted_through_safing(tmp_path: Path) -
                 pass
         time.sleep(0.01)
     assert proc.poll() is None
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, err.decode()
     assert b"aborted" in out and b"bsdf-bench resume" in out
@@ -109,3 +127,21 @@ def test_ctrl_c_during_acquisition_ends_aborted_through_safing(tmp_path: Path) -
         assert 2 <= len(store.points("acquire")) < 16
     events = [d["event"] for d in read_log(run_dir)]
     assert "safing_started" in events and events.count("safed") == 4
+
+
+def test_a_run_held_by_another_process_is_refused_by_resume(tmp_path: Path) -> None:
+    """Two processes on one run would move the same instruments: while this process holds the
+    run (prepared, as during a run), ``bsdf-bench resume`` of it exits 2 naming our pid."""
+    from sequences.runner import prepare_new
+
+    prepared = prepare_new(DEMO, None, tmp_path / "run", progress_stream=io.StringIO())
+    try:
+        other = subprocess.run([sys.executable, "-m", "bsdf_instrument.cli.main", "resume",
+                                str(tmp_path / "run")], cwd=REPO, capture_output=True,
+                               timeout=60)
+    finally:
+        prepared.store.close()
+        prepared.lock.release()
+    assert other.returncode == 2, other.stderr.decode()
+    assert f"another bsdf-bench process (pid {os.getpid()}) is driving this run".encode() \
+        in other.stderr
