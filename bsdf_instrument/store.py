@@ -189,9 +189,14 @@ class RunStore:
             raise ConfigurationError("the run folder already exists and is not empty",
                                      file=str(run_dir), value=str(run_dir),
                                      hint="choose a new folder, or `bsdf-bench resume` it")
-        run_dir.mkdir(parents=True, exist_ok=True)
-        for sub in ("plots", "exports"):
-            (run_dir / sub).mkdir()
+        try:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            for sub in ("plots", "exports"):
+                (run_dir / sub).mkdir()
+        except OSError as exc:
+            raise ConfigurationError(f"cannot create the run folder: {exc.strerror or exc}",
+                                     file=str(run_dir), field="--out", value=str(run_dir),
+                                     hint="choose a folder you can write to") from None
         meta = dict(metadata or {})
         run_id = str(meta.get("run_id") or run_dir.name)
         now = clock()

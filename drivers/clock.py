@@ -7,6 +7,7 @@ keeping every duration the physics asks for.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from typing import Protocol, runtime_checkable
@@ -73,8 +74,8 @@ class ScaledClock(ManualClock):
     defaults to the wall time at creation."""
 
     def __init__(self, scale: float, start: float = 0.0, epoch: float | None = None) -> None:
-        if not scale > 0:
-            raise ValueError(f"the time scale must be positive, got {scale}")
+        if not (scale > 0 and math.isfinite(scale)):
+            raise ValueError(f"the time scale must be positive and finite, got {scale}")
         super().__init__(start, time.time() if epoch is None else epoch)
         self.scale = float(scale)
 

@@ -122,8 +122,8 @@ def _scaled_clock(time_scale: float) -> ScaledClock:
     try:
         return ScaledClock(time_scale)
     except ValueError:
-        raise ConfigurationError("the time scale must be positive", field="--time-scale",
-                                 value=time_scale) from None
+        raise ConfigurationError(f"the time scale must be positive and finite, got {time_scale}",
+                                 field="--time-scale", value=time_scale) from None
 
 
 def _clock_and_twin(bench: Any, seed: int, time_scale: float | None) -> tuple[Clock, Any]:
@@ -308,6 +308,9 @@ def prepare_new(
                                       "choose another --out")
     if seed is None:
         seed = default_seed(bench)
+    elif seed < 0:
+        raise ConfigurationError(f"the seed must be a non-negative integer, got {seed}",
+                                 field="--seed", value=seed)
     clock, twin = _clock_and_twin(bench, seed, time_scale)
     instruments = build_instruments(bench, twin=twin, clock=clock)
     metadata = _metadata(bench, sequence, seed, time_scale, run_dir)
@@ -324,7 +327,10 @@ def prepare_new(
 def read_metadata(run_dir: Path) -> dict[str, Any]:
     path = Path(run_dir) / METADATA_FILE
     try:
-        return dict(json.loads(path.read_text(encoding="utf-8")))
+        data = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(data, dict):
+            raise ValueError(f"a JSON object is expected, got {type(data).__name__}")
+        return data
     except FileNotFoundError:
         raise ConfigurationError("not a run folder (no metadata.json)", file=str(run_dir),
                                  hint="give the folder `bsdf-bench run` printed") from None

@@ -37,6 +37,11 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigurationError(f"cannot export as {args.format}: {exc}",
                                      file=str(args.run_dir), field="--format",
                                      value=args.format) from exc
+        except OSError as exc:
+            raise ConfigurationError(f"cannot write the export: {exc.strerror or exc}",
+                                     file=str(args.output or args.run_dir), field="--output",
+                                     value=args.output, hint="give a file path you can write "
+                                     "to (not a folder)") from None
     finally:
         store.close()
     print(out)

@@ -58,6 +58,12 @@ def run(args: argparse.Namespace) -> int:
 
     if args.dry_run:
         return dry_run(args)
+    if args.json:
+        from drivers.errors import ConfigurationError
+
+        raise ConfigurationError("--json goes with --dry-run (a run prints its summary as text "
+                                 "and stores everything in the run folder)", field="--json",
+                                 hint="add --dry-run for the JSON preflight report")
     stream = None if args.quiet else sys.stderr
     prepared = prepare_new(args.sequence, args.bench, args.out, args.seed,
                            time_scale=args.time_scale, progress_stream=stream)

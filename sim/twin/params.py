@@ -206,6 +206,9 @@ class TwinParams:
         for key, raw in overrides.items():
             if key == "seed":
                 seed = _coerce(int, raw, key, file)
+                if seed < 0:
+                    raise ConfigurationError("the twin seed must be a non-negative integer",
+                                             file=file, field="twin.seed", value=raw)
                 continue
             group, _, name = key.partition(".")
             if group not in _GROUPS or not name:

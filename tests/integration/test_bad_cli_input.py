@@ -1,0 +1,53 @@
+"""Bad command-line input and broken run folders: one line naming the option or file, exit 2,
+nothing created — never a traceback."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from conftest import DEMO
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (["--seed", "-5"], "--seed: the seed must be a non-negative integer, got -5"),
+    (["--time-scale", "inf"], "--time-scale: the time scale must be positive and finite"),
+    (["--time-scale", "-1"], "--time-scale: the time scale must be positive and finite"),
+    (["--json"], "--json goes with --dry-run"),
+])
+def test_bad_run_options_are_refused_before_the_run_folder_exists(
+        tmp_path: Path, cli, args: list[str], needle: str) -> None:
+    rc, _, err = cli("run", DEMO, "--out", tmp_path / "run", *args)
+    assert rc == 2 and needle in err and "Traceback" not in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_an_unwritable_run_folder_is_named(cli) -> None:
+    rc, _, err = cli("run", DEMO, "--out", "/proc/no-such/run")
+    assert rc == 2 and "/proc/no-such/run: --out: cannot create the run folder" in err
+
+
+def test_twin_seed_in_a_bench_file_must_be_non_negative(tmp_path: Path, cli) -> None:
+    shipped = Path(__file__).parents[2] / "sim" / "benches" / "csl-config1.yaml"
+    text = shipped.read_text(encoding="utf-8")
+    assert "\ntwin:\n  seed: 1\n" in text
+    bench = tmp_path / "bench.yaml"
+    bench.write_text(text.replace("\ntwin:\n  seed: 1\n", "\ntwin:\n  seed: -3\n"))
+    rc, _, err = cli("run", DEMO, "--bench", bench, "--out", tmp_path / "run")
+    assert rc == 2 and "twin.seed" in err and "non-negative" in err
+
+
+def test_metadata_that_is_not_an_object_is_an_unreadable_run(tmp_path: Path, cli) -> None:
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "run.sqlite").touch()
+    (run / "metadata.json").write_text("[1]")
+    rc, _, err = cli("resume", run)
+    assert rc == 2 and "metadata.json: unreadable run metadata: a JSON object is expected" in err
+
+
+def test_export_onto_a_folder_is_named(tmp_path: Path, cli) -> None:
+    run = tmp_path / "run"
+    assert cli("run", DEMO, "--out", run, "--quiet")[0] == 0
+    rc, _, err = cli("export", run, "--output", run)
+    assert rc == 2 and "--output: cannot write the export" in err
