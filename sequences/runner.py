@@ -364,8 +364,12 @@ def prepare_resume(
         lock.release()
         raise ConfigurationError("this run is already finished", file=str(run_dir),
                                  hint="start a new run with `bsdf-bench run`")
-    bench = load_bench(run_dir / "bench.yaml")
-    sequence = load_sequence(run_dir / "sequence.yaml")
+    # the copies' relative paths (extends, characterisation_file, calibration) start where the
+    # originals were; the config hash below refuses a bench whose files changed since
+    bench = load_bench(run_dir / "bench.yaml",
+                       relative_to=_original_folder(metadata, "bench", run_dir))
+    sequence = load_sequence(run_dir / "sequence.yaml",
+                             relative_to=_original_folder(metadata, "sequence", run_dir))
     if bench.config_hash != metadata.get("bench", {}).get("config_hash"):
         raise ConfigurationError(
             "bench.yaml in the run folder no longer matches the run's bench config hash",
@@ -387,6 +391,17 @@ def prepare_resume(
             done[label] = len(store.done_indices(label))
     return PreparedRun(run_dir, store, seq, bench, sequence, metadata, resumed=True,
                        done_before=done, lock=lock)
+
+
+def _original_folder(metadata: Mapping[str, Any], kind: str, run_dir: Path) -> Path:
+    """The folder of the file a run was started with (``metadata[kind]["file"]``); a relative
+    one (runs made before it was stored absolute) is taken from the working folder."""
+    entry = metadata.get(kind)
+    name = entry.get("file") if isinstance(entry, Mapping) else None
+    if not isinstance(name, str) or not name:
+        return run_dir
+    path = Path(name)
+    return (path if path.is_absolute() else Path.cwd() / path).parent
 
 
 def paused_for(store: Any) -> str | None:

@@ -80,8 +80,9 @@ class BenchConfig:
                                               "address: ...}")
 
 
-def _chain(path: Path) -> list[Document]:
-    """The file and the files it extends, child first."""
+def _chain(path: Path, relative_to: Path | None = None) -> list[Document]:
+    """The file and the files it extends, child first (the child's relative ``extends`` from
+    ``relative_to`` when given)."""
     docs: list[Document] = []
     seen: list[Path] = []
     current = path
@@ -105,7 +106,8 @@ def _chain(path: Path) -> list[Document]:
             raise ConfigurationError(f"expected a file path, got {ext!r}", file=doc.file,
                                      line=doc.line_of(("extends",)), field="extends", value=ext)
         nxt = Path(ext)
-        current = nxt if nxt.is_absolute() else Path(doc.file).parent / nxt
+        base = relative_to if relative_to is not None and len(docs) == 1 else Path(doc.file).parent
+        current = nxt if nxt.is_absolute() else base / nxt
         if not current.is_file():
             raise ConfigurationError(f"the extended bench file {str(current)!r} does not exist",
                                      file=doc.file, line=doc.line_of(("extends",)),
@@ -131,10 +133,15 @@ def _merge(docs: list[Document]) -> tuple[Document, dict[str, Document]]:
     return Document(merged, child.lines, child.file, child.text), origin
 
 
-def load_bench(path: str | Path) -> BenchConfig:
-    """Load, validate and build a bench file; every problem is a ConfigurationError."""
+def load_bench(path: str | Path, *, relative_to: str | Path | None = None) -> BenchConfig:
+    """Load, validate and build a bench file; every problem is a ConfigurationError.
+
+    ``relative_to``: the folder the file's own relative paths start from, when it is a copy
+    read elsewhere (a run folder's ``bench.yaml`` on resume: the original file's folder);
+    default its own folder. Files it extends keep their own folders."""
     p = Path(path)
-    docs = _chain(p)
+    base = Path(relative_to) if relative_to is not None else None
+    docs = _chain(p, base)
     merged, origin = _merge(docs)
 
     def file_of(key_path: PathKey) -> Document:
@@ -145,7 +152,9 @@ def load_bench(path: str | Path) -> BenchConfig:
 
     def rel(key: str, value: str) -> Path:
         q = Path(value)
-        return q if q.is_absolute() else (Path(file_of((key,)).file).parent / q)
+        doc = file_of((key,))
+        folder = base if base is not None and doc is docs[0] else Path(doc.file).parent
+        return q if q.is_absolute() else folder / q
 
     instruments = {role: InstrumentSpec(role, s["driver"], s["address"], dict(s["options"]),
                                         dict(s.get("faults", {})))

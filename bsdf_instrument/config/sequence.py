@@ -75,9 +75,13 @@ def expand_grid(grid: dict[str, Any]) -> NDArray[np.float64]:
     return np.stack([m.ravel() for m in mesh], axis=-1)
 
 
-def load_sequence(path: str | Path) -> SequenceConfig:
-    """Load and validate a sequence file, expanding its grids; errors are ConfigurationErrors."""
+def load_sequence(path: str | Path, *, relative_to: str | Path | None = None) -> SequenceConfig:
+    """Load and validate a sequence file, expanding its grids; errors are ConfigurationErrors.
+
+    ``relative_to``: the folder a relative ``calibration`` path starts from, when the file is a
+    copy read elsewhere (a run folder's ``sequence.yaml`` on resume); default its own folder."""
     p = Path(path)
+    folder = Path(relative_to) if relative_to is not None else p.parent
     doc = load_file(p)
     data = schema.validate("sequence", doc)
     ctx = schema.Context(doc)
@@ -100,7 +104,7 @@ def load_sequence(path: str | Path) -> SequenceConfig:
         cal = params.get("calibration")
         if isinstance(cal, str) and cal not in ("this", "none"):
             q = Path(cal)
-            params["calibration"] = str(q if q.is_absolute() else (p.parent / q))
+            params["calibration"] = str(q if q.is_absolute() else (folder / q))
         phases.append(PhaseSpec(kind, params, fields, label, i))
     canonical = json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
     return SequenceConfig(

@@ -111,3 +111,39 @@ def test_an_earlier_calibration_is_reused_and_a_mismatched_one_refused(tmp_path:
     rc, out, err = cli("run", seq2, "--out", tmp_path / "stale", "--seed", "99", "--quiet")
     assert rc == 1
     assert "stale" in out and "recalibrate" in out
+
+
+def test_resume_keeps_relative_paths_of_the_original_files(tmp_path: Path, cli) -> None:
+    """The run folder holds copies of the bench and sequence files; on resume their relative
+    paths (a bench's ``extends``, a sequence's ``calibration`` of an earlier run) still start
+    from where the originals were, not from the run folder."""
+    shipped = Path(__file__).parents[2] / "sim" / "benches" / "csl-config1.yaml"
+    benches = tmp_path / "benches"
+    benches.mkdir()
+    (benches / "base.yaml").write_text(shipped.read_text(encoding="utf-8"), encoding="utf-8")
+    (benches / "child.yaml").write_text("extends: base.yaml\nname: child-bench\n")
+    runs = tmp_path / "runs"
+    assert cli("run", "calibrate-only", "--bench", benches / "child.yaml", "--out",
+               runs / "cal", "--quiet")[0] == 0
+    seqs = tmp_path / "seqs"
+    seqs.mkdir()
+    (seqs / "acq.yaml").write_text(ACQUIRE_ONLY.format(characterise="",
+                                                       calibration="../runs/cal"))
+    prepared = runner.prepare_new(seqs / "acq.yaml", benches / "child.yaml", runs / "acq")
+    seq = prepared.sequencer
+    radiometer = seq.instruments["radiometer"]
+    original, reads = radiometer.read, {"n": 0}
+
+    def read_then_abort(*a, **kw):  # type: ignore[no-untyped-def]
+        if seq.state == "acquiring":
+            reads["n"] += 1
+            if reads["n"] == 4:  # after reference, dark and two points
+                seq.abort("operator pressed abort")
+        return original(*a, **kw)
+
+    radiometer.read = read_then_abort
+    assert runner.execute(prepared, console=None).state == "aborted"
+    rc, out, err = cli("resume", runs / "acq", "--quiet")
+    assert rc == 0, out + err
+    with RunStore.open(runs / "acq") as store:
+        assert store.status == "finished" and len(store.points("acquire")) == 4
