@@ -178,6 +178,18 @@ def _metadata(bench: Any, sequence: Any, seed: int, time_scale: float | None,
 ALPHA_MARGIN_DEG = 0.1
 
 
+#: the instrument roles each phase drives
+PHASE_ROLES = {"characterise": ("tracker", "robot", "stage"), "calibrate": ("tracker", "robot"),
+               "acquire": ("robot", "stage", "radiometer")}
+
+
+def check_roles(bench: Any, sequence: Any) -> None:
+    """Refuse, before anything is created or moves, a sequence whose phases need an instrument
+    (or the geometry) the bench does not have."""
+    needed = [role for spec in sequence.phases for role in PHASE_ROLES.get(spec.kind, ())]
+    bench.require("geometry", *dict.fromkeys(needed))
+
+
 def check_reachable(bench: Any, sequence: Any) -> None:
     """Refuse, before anything moves, a field whose α (eq. 12) lies outside the stage angles the
     characterisation will cover (α(β) ≈ |β|, with a small margin for the as-built offsets)."""
@@ -212,19 +224,19 @@ def check_reachable(bench: Any, sequence: Any) -> None:
 
 def check_calibration_sources(bench: Any, sequence: Any) -> None:
     """Refuse, before the run starts, an acquire that names an earlier run's calibration made
-    on another bench configuration (the phase re-checks it, with the characterisation)."""
+    on another bench configuration (the phase re-checks it, with the characterisation). Bad
+    input: ConfigurationError naming the sequence file and the phase's ``calibration``."""
     from bsdf_instrument.store import RunStore
-    from drivers.errors import CalibrationError
 
     for spec in sequence.phases:
         cal = str(spec.params.get("calibration", "this")) if spec.kind == "acquire" else "this"
         if cal in ("this", "none"):
             continue
+        field_name = f"phases.{getattr(spec, 'label', spec.kind)}.calibration"
         folder = Path(cal)
         if not (folder / "run.sqlite").is_file():
             raise ConfigurationError("not a run folder (no run.sqlite)", file=str(sequence.path),
-                                     field=f"phases.{getattr(spec, 'label', spec.kind)}"
-                                           ".calibration", value=cal,
+                                     field=field_name, value=cal,
                                      hint="name the folder of a run that had a calibrate phase")
         other = RunStore.open(folder)
         try:
@@ -232,13 +244,15 @@ def check_calibration_sources(bench: Any, sequence: Any) -> None:
         finally:
             other.close()
         if stored is None:
-            raise CalibrationError(f"the run {folder} holds no calibration",
-                                   hint="name a run that had a calibrate phase")
+            raise ConfigurationError(f"the run {folder} holds no calibration",
+                                     file=str(sequence.path), field=field_name, value=cal,
+                                     hint="name a run that had a calibrate phase")
         made_for = stored[0].get("metadata", {}).get("bench_config_hash")
         if made_for != bench.config_hash:
-            raise CalibrationError(
+            raise ConfigurationError(
                 f"the calibration of run {folder} was made on another bench configuration "
                 f"(config hash {str(made_for)[:12]}…, this bench {bench.config_hash[:12]}…)",
+                file=str(sequence.path), field=field_name, value=cal,
                 hint="calibrate on this bench, or use the bench file that run used")
 
 
@@ -297,6 +311,7 @@ def prepare_new(
 
     sequence = load_sequence(sequence_file(sequence_path))
     bench = load_bench(bench_file(bench_path))
+    check_roles(bench, sequence)
     check_reachable(bench, sequence)
     check_limits(bench, sequence)
     check_calibration_sources(bench, sequence)

@@ -106,6 +106,7 @@ def load_sequence(path: str | Path, *, relative_to: str | Path | None = None) ->
             q = Path(cal)
             params["calibration"] = str(q if q.is_absolute() else (folder / q))
         phases.append(PhaseSpec(kind, params, fields, label, i))
+    _check_phase_order(phases, ctx)
     canonical = json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
     return SequenceConfig(
         name=data.get("name") or p.stem,
@@ -117,3 +118,44 @@ def load_sequence(path: str | Path, *, relative_to: str | Path | None = None) ->
         config_hash=hashlib.sha256(canonical.encode()).hexdigest(),
         data=data,
     )
+
+
+def _check_phase_order(phases: list[PhaseSpec], ctx: schema.Context) -> None:
+    """What a phase needs from the phases before it, checked before any run starts.
+
+    * one characterise and one calibrate at most: the run store keeps one of each, so a second
+      would silently reuse the first's result (recalibrate in a new run instead);
+    * calibrate needs an earlier characterise;
+    * acquire needs an earlier characterise, or a calibration from another run (its
+      characterisation is adopted); ``calibration: this`` needs an earlier calibrate;
+    * characterise ``betas_deg`` strictly increasing (the α(β) table's abscissa).
+    """
+    seen: dict[str, int] = {}
+    for spec in phases:
+        where = ("phases", spec.index, spec.kind)
+        if spec.kind in ("characterise", "calibrate") and spec.kind in seen:
+            raise ctx.error(where, f"a second {spec.kind} phase would reuse the first's result "
+                            "(a run keeps one)", spec.kind,
+                            hint="start a new run for a new characterisation or calibration; an "
+                                 "acquire can name this run's calibration by its folder")
+        if spec.kind == "calibrate" and "characterise" not in seen:
+            raise ctx.error(where, "calibrate needs an earlier characterise phase", spec.kind,
+                            hint="put `- characterise: {}` before it")
+        if spec.kind == "acquire":
+            cal = spec.params.get("calibration", "this")
+            if cal == "this" and "calibrate" not in seen:
+                raise ctx.error((*where, "calibration"), "`this` names the calibrate phase of "
+                                "this run, and there is none before this acquire", cal,
+                                hint="add a calibrate phase before it, name an earlier run's "
+                                     "folder, or write `none`")
+            from_other_run = cal not in ("this", "none")
+            if "characterise" not in seen and not from_other_run:
+                raise ctx.error(where, "acquire needs an earlier characterise phase (or a "
+                                "calibration from another run, whose characterisation it "
+                                "adopts)", spec.kind, hint="put `- characterise: {}` first")
+        if spec.kind == "characterise" and spec.params.get("betas_deg"):
+            betas = np.asarray(spec.params["betas_deg"], float)
+            if np.any(np.diff(betas) <= 0):
+                raise ctx.error((*where, "betas_deg"), "stage angles must be strictly "
+                                "increasing", betas.tolist())
+        seen[spec.kind] = spec.index

@@ -128,3 +128,38 @@ def test_schema_table_documents_every_validated_key() -> None:
         for key in p.params:
             assert f"phases[].{p.kind}.{key}" in rows
     assert math.isfinite(rows["optics.omega_det_sr"].default or 0.0)
+
+
+PHASE_ORDER_CASES = [
+    ("  - acquire:\n      fields: [[0, 0, 30, 180]]\n      calibration: none\n",
+     "phases[0].acquire", "acquire needs an earlier characterise phase"),
+    ("  - characterise: {}\n  - acquire:\n      fields: [[0, 0, 30, 180]]\n",
+     "phases[1].acquire.calibration", "`this` names the calibrate phase of this run"),
+    ("  - calibrate:\n      fields: [[0, 0, 30, 180]]\n",
+     "phases[0].calibrate", "calibrate needs an earlier characterise phase"),
+    ("  - characterise: {}\n  - characterise: {}\n",
+     "phases[1].characterise", "a second characterise phase would reuse the first's result"),
+    ("  - characterise: {}\n  - calibrate:\n      fields: [[0, 0, 30, 180]]\n"
+     "  - calibrate:\n      fields: [[0, 0, 45, 180]]\n",
+     "phases[2].calibrate", "a second calibrate phase"),
+    ("  - characterise:\n      betas_deg: [10, 10, 40]\n",
+     "phases[0].characterise.betas_deg", "strictly increasing"),
+]
+
+
+@pytest.mark.parametrize(("phases", "field", "message"), PHASE_ORDER_CASES)
+def test_what_a_phase_needs_is_checked_when_the_file_loads(tmp_path: Path, phases: str,
+                                                           field: str, message: str) -> None:
+    path = tmp_path / "seq.yaml"
+    path.write_text(f"name: order\nsample: {{id: S-1}}\nphases:\n{phases}")
+    with pytest.raises(ConfigurationError) as info:
+        load_sequence(path)
+    text = str(info.value)
+    assert str(path) in text and field in text and message in text
+
+
+def test_an_acquire_with_another_runs_calibration_needs_no_characterise(tmp_path: Path) -> None:
+    path = tmp_path / "seq.yaml"
+    path.write_text("name: reuse\nsample: {id: S-1}\nphases:\n  - acquire:\n"
+                    "      fields: [[0, 0, 30, 180]]\n      calibration: ../cal\n")
+    assert load_sequence(path).phases[0].params["calibration"].endswith("cal")

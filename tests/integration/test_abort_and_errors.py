@@ -102,7 +102,8 @@ def test_an_earlier_calibration_is_reused_and_a_mismatched_one_refused(tmp_path:
         assert len(store.points("acquire")) == 4
     # another bench configuration: refused before anything is created
     rc, out, err = cli("run", seq, "--bench", "csl-config2", "--out", tmp_path / "other")
-    assert rc == 1 and "another bench configuration" in err
+    assert rc == 2 and "another bench configuration" in err
+    assert f"{seq}: phases.acquire.calibration:" in err
     assert not (tmp_path / "other").exists()
     # same bench file, but the bench itself changed (another as-built twin): stale
     seq2 = tmp_path / "stale.yaml"

@@ -51,3 +51,33 @@ def test_export_onto_a_folder_is_named(tmp_path: Path, cli) -> None:
     assert cli("run", DEMO, "--out", run, "--quiet")[0] == 0
     rc, _, err = cli("export", run, "--output", run)
     assert rc == 2 and "--output: cannot write the export" in err
+
+
+def test_a_bench_without_a_role_a_phase_drives_is_refused_before_anything_moves(
+        tmp_path: Path, cli) -> None:
+    shipped = Path(__file__).parents[2] / "sim" / "benches" / "csl-config1.yaml"
+    bench = tmp_path / "bench.yaml"
+    bench.write_text("extends: " + str(shipped) + "\ninstruments:\n"
+                     "  tracker: {driver: sim, address: twin}\n"
+                     "  robot: {driver: sim, address: twin}\n"
+                     "  stage: {driver: sim, address: twin}\n")
+    for args in (["run", DEMO, "--bench", bench, "--out", tmp_path / "run"],
+                 ["run", DEMO, "--bench", bench, "--dry-run"],
+                 ["sequence", "check", DEMO, "--bench", bench]):
+        rc, _, err = cli(*args)
+        assert rc == 2 and "instruments.radiometer: no instrument for role 'radiometer'" in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_bench_stage_angles_must_increase(tmp_path: Path, cli) -> None:
+    shipped = Path(__file__).parents[2] / "sim" / "benches" / "csl-config1.yaml"
+    text = shipped.read_text(encoding="utf-8")
+    bench = tmp_path / "bench.yaml"
+    marker = "characterisation_betas_deg:"
+    assert marker in text
+    start = text.index(marker)
+    end = text.index("]", start) + 1
+    bench.write_text(text[:start] + marker + " [40, 20, 10]" + text[end:])
+    rc, _, err = cli("sequence", "check", DEMO, "--bench", bench)
+    assert rc == 2
+    assert "geometry.detector.characterisation_betas_deg: stage angles must be strictly" in err

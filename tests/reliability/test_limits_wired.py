@@ -30,6 +30,7 @@ phases:
         - [30, 0, 80, 0]      # the flange swings out along S1 x, beyond the crafted reach
         - [80, 0, 80, 180]    # beta 50 -> 160 with the previous pose held: arm over the holder
       samples: 2
+      calibration: none
 """
 
 

@@ -16,6 +16,7 @@ name: order-check
 sample: {{id: X, orientation_mark: notch}}
 operator: test
 phases:
+  - characterise: {{}}
   - acquire:
       grid: {{theta_i_deg: [0, 30, 60], phi_i_deg: [0], theta_s_deg: [10, 40, 70],
              phi_s_deg: [0, 180]}}
@@ -41,7 +42,8 @@ def test_file_order_is_checked_in_file_order(tmp_path: Path) -> None:
     idx, report = _acquire_indices(tmp_path, "file")
     np.testing.assert_array_equal(idx, np.arange(len(idx)))
     # in file order φs flips between 0 and 180 at every θs: the arm sweeps through the holder
-    assert report.phases[0].by_kind.get("keep_out", 0) > 0
+    acquire = next(p for p in report.phases if p.name == "acquire")
+    assert acquire.by_kind.get("keep_out", 0) > 0
 
 
 def test_motion_order_is_checked_in_the_visiting_order(tmp_path: Path) -> None:
