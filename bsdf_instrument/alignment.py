@@ -65,6 +65,10 @@ def _any_perpendicular(v: np.ndarray) -> np.ndarray:
     return _unit(np.cross(v, trial), "perpendicular")
 
 
+#: below this sin γ with γ > 90°, rotation 1 goes through a half-turn (see two_rotation_factors)
+_NEAR_ANTIPARALLEL = 1e-3
+
+
 def two_rotation_factors(
     v_inc: ArrayLike, v_obs: ArrayLike, v_incident: ArrayLike, v_observation: ArrayLike
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -88,7 +92,24 @@ def two_rotation_factors(
     small = sin1 < 1e-15
     axis1 = np.where(small[..., None], _any_perpendicular(a), axis1)
     gamma1 = np.where(small & (cos1 > 0), 0.0, gamma1)
+    # Near antiparallel the axis a × n is mostly rounding (its direction errs by ~ε/sin γ, the
+    # result by ~γ·ε/sin γ: 4.6" at sin γ = 1e-12). There, turn half a turn first (P·a = −a)
+    # and then by π − γ, where the same axis error costs only ~ε. Any R1 that puts V_inc on
+    # V_incident gives the same R2·R1.
+    flip = (cos1 < 0) & (sin1 < _NEAR_ANTIPARALLEL)
+    if np.any(flip):
+        a_f, n_f = -a[flip], n[flip]
+        axis_f = np.cross(a_f, n_f)
+        sin_f = np.linalg.norm(axis_f, axis=-1)
+        tiny = (sin_f < 1e-15)[..., None]
+        u = _any_perpendicular(a[flip])  # the half-turn's axis, ⟂ V_inc
+        axis1[flip] = np.where(tiny, u, axis_f)
+        gamma1[flip] = np.where(tiny[..., 0], 0.0, np.arctan2(sin_f, np.sum(a_f * n_f, -1)))
     R1 = axis_angle_matrix(axis1, gamma1)
+    if np.any(flip):  # R1 · (2uuᵀ − I): the half-turn about u, in closed form
+        small_turn = R1[flip]
+        Ru = np.einsum("...ij,...j->...i", small_turn, u)
+        R1[flip] = 2.0 * Ru[..., :, None] * u[..., None, :] - small_turn
 
     b1 = np.einsum("...ij,...j->...i", R1, b)
     va = np.cross(b1, n)

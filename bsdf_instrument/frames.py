@@ -20,6 +20,10 @@ from numpy.typing import ArrayLike
 from scipy.optimize import least_squares
 
 _ORTHO_TOL = 1e-9
+#: fit_frame refuses measured points whose cross-covariance with the layout has its second
+#: singular value below this fraction of the first: real layouts give 0.1–1, collinear points
+#: with 10 µm noise on a 0.6 m layout ~2e-5
+_DEGENERATE_FIT = 1e-3
 
 
 def _frozen(a: ArrayLike, shape: tuple[int, ...], what: str) -> np.ndarray:
@@ -200,7 +204,11 @@ def fit_frame(
         raise ValueError(f"nominal {x.shape} and measured {y.shape} SMR sets differ in size")
     xm, ym = x.mean(axis=0), y.mean(axis=0)
     H = (x - xm).T @ (y - ym)
-    U, _, Vt = np.linalg.svd(H)
+    U, sv, Vt = np.linalg.svd(H)
+    if not sv[1] > _DEGENERATE_FIT * sv[0]:
+        raise ValueError(
+            "measured SMR positions are collinear or coincide (the rotation is undetermined): "
+            "check that each SMR was measured, not the same one twice")
     d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
     R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
     t = ym - R @ xm

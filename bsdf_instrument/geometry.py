@@ -110,7 +110,10 @@ class BenchGeometry:
             object.__setattr__(self, name, _arr(getattr(self, name), (3,), name))
         for name in ("detector_axis_s0", "incident_s0"):
             v = getattr(self, name)
-            object.__setattr__(self, name, v / np.linalg.norm(v))
+            n = float(np.linalg.norm(v))
+            if not n > 1e-12:
+                raise ValueError(f"{name} must be a non-zero direction, got {v.tolist()}")
+            object.__setattr__(self, name, v / n)
         betas = np.asarray(self.characterisation_betas, float)
         if betas.ndim != 1 or betas.size < 3:
             raise ValueError("characterisation_betas needs at least 3 stage angles")

@@ -13,6 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from bsdf_instrument import alignment as al
 from bsdf_instrument.rotations import axis_angle_matrix, geodesic_angle, is_rotation
+from bsdf_instrument.units import ARCSEC
 
 SETTINGS = settings(max_examples=60, deadline=None)
 seeds = st.integers(0, 2**31 - 1)
@@ -212,3 +213,32 @@ def test_iterated_fine_control_converges_on_a_pose_dependent_error() -> None:
         R_cmd, _ = al.fine_control(R_cmd, R_corr, np.zeros(3), np.zeros(3))
     assert errors[0] > math.radians(100 / 3600)
     assert all(b < 0.1 * a for a, b in itertools.pairwise(errors))
+
+
+@pytest.mark.parametrize("sin_gamma", [0.5, 1e-3, 1e-9, 1e-12, 1e-14, 2e-15, 1.05e-15, 5e-16, 0.0])
+def test_alignment_stays_exact_when_v_inc_is_nearly_antiparallel_to_v_incident(
+        sin_gamma: float) -> None:
+    """Near γ = 180° the cross product V_inc × V_incident is mostly rounding; the alignment must
+    still put both vectors exactly (scipy's align_vectors errs by up to ~2000" there, so it is
+    no oracle for this case)."""
+    Q = Rotation.from_rotvec([0.3, -1.1, 0.7]).as_matrix()  # off the axes: rounding shows
+    n = Q @ np.array([0.0, 0.0, 1.0])
+    a = Q @ np.array([sin_gamma, 0.0, -math.sqrt(1 - sin_gamma**2)])
+    b = np.array([1.0, 0.3, 0.2]) / math.sqrt(1.13)
+    alpha = float(al.angle_between(a, b))
+    m = Q @ np.array([math.sin(alpha), 0.0, math.cos(alpha)])
+    R = al.two_rotation_alignment(a, b, n, m)
+    assert is_rotation(R)
+    assert al.angle_between(R @ a, n) < 1e-6 * ARCSEC
+    assert al.angle_between(R @ b, m) < 1e-6 * ARCSEC
+
+
+def test_a_zero_bench_direction_is_refused() -> None:
+    import dataclasses
+
+    from bsdf_instrument.config import load_bench
+    from sim.resources import packaged_bench
+
+    g = load_bench(packaged_bench("csl-config1")).geometry
+    with pytest.raises(ValueError, match="incident_s0 must be a non-zero direction"):
+        dataclasses.replace(g, incident_s0=np.zeros(3))

@@ -126,14 +126,19 @@ def test_monte_carlo_scatter_matches_predicted_covariance() -> None:
 
 
 def test_two_point_monte_carlo_tilt_is_eq6() -> None:
-    # Two SMRs L apart, each ±A per axis: the line's tilt scatter is atan(√2·A/L) per axis.
+    # Two SMRs L apart, each ±A per axis: the line's tilt scatter is atan(√2·A/L) per axis —
+    # the paper's eq. 6, as error_model computes it, against a Monte Carlo of the construction.
+    from bsdf_instrument.error_model import frame_orientation_error
+
     rng = np.random.default_rng(6)
     A, L = 10e-6, 0.6
     p0 = rng.normal(scale=A, size=(20000, 3))
     p1 = np.array([L, 0, 0]) + rng.normal(scale=A, size=(20000, 3))
     d = p1 - p0
     tilt_y = np.arctan2(d[:, 2], d[:, 0])
-    assert np.std(tilt_y) == pytest.approx(math.atan(math.sqrt(2) * A / L), rel=0.03)
+    predicted = float(frame_orientation_error(A, L))
+    assert predicted == pytest.approx(math.atan(math.sqrt(2) * A / L), rel=1e-12)
+    assert np.std(tilt_y) == pytest.approx(predicted, rel=0.03)
 
 
 def _arc(rng, span_deg, n=12, r=0.5, sigma=10e-6, axis=None, centre=None):
@@ -206,3 +211,15 @@ def test_fit_frame_agrees_with_scipy_align_vectors_and_its_sensitivity() -> None
     np.testing.assert_allclose(fit.covariance, sens * 20e-6**2, rtol=1e-3)
     np.testing.assert_allclose(fit.residuals, measured - fit.frame.to_parent(nominal))
     assert fit.rms_m == pytest.approx(np.sqrt(np.mean(np.sum(fit.residuals**2, axis=1))))
+
+
+@pytest.mark.parametrize("measured", [
+    np.tile([1.0, 2.0, 3.0], (4, 1)),                                     # one SMR measured 4×
+    np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0.0]]),             # collinear points
+    np.array([[0, 0, 0], [0.6, 0, 0], [1.2, 0, 0], [1.8, 0, 0.0]])
+    + np.random.default_rng(3).normal(0, 1e-5, (4, 3)),                   # ... with tracker noise
+], ids=["coincident", "collinear", "collinear-noisy"])
+def test_fit_frame_refuses_degenerate_measured_points(measured: np.ndarray) -> None:
+    nominal = np.array([[0, 0, 0], [0.6, 0, 0], [0, 0.6, 0], [0.6, 0.6, 0.0]])
+    with pytest.raises(ValueError, match="collinear or coincide"):
+        fr.fit_frame(nominal, measured, 1e-5, "S3", "T")
