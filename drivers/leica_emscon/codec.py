@@ -197,22 +197,23 @@ class LTSensorType(IntEnum):
     NO_SENSOR = 99
 
 
+def _cesapi_name(enum: type[IntEnum], prefix: str, code: int, unknown: str) -> str:
+    """``<prefix><CamelName>`` as in ES_C_API_Def.h for a known code, else ``unknown code``."""
+    try:
+        name = enum(code).name
+    except ValueError:
+        return f"{unknown} {code}"
+    return prefix + "".join(w.capitalize() for w in name.split("_"))
+
+
 def status_name(code: int) -> str:
     """``ES_RS_<Name>`` for a known status, else the number."""
-    try:
-        name = ResultStatus(code).name
-        return "ES_RS_" + "".join(w.capitalize() for w in name.split("_"))
-    except ValueError:
-        return f"status {code}"
+    return _cesapi_name(ResultStatus, "ES_RS_", code, "status")
 
 
 def command_name(code: int) -> str:
     """``ES_C_<Name>`` for a known command, else the number."""
-    try:
-        name = Command(code).name
-        return "ES_C_" + "".join(w.capitalize() for w in name.split("_"))
-    except ValueError:
-        return f"command {code}"
+    return _cesapi_name(Command, "ES_C_", code, "command")
 
 
 # --- unit conversion (SI <-> wire units) -----------------------------------------------------
