@@ -117,6 +117,10 @@ class VisaTransport:
         return self._res is not None
 
     def open(self) -> None:
+        """Open the resource. pyvisa-py (0.8) may return from ``open_resource`` on a TCP port
+        that refuses the connection; the refusal then comes with the first write or read (as a
+        TransportError naming ConnectionRefusedError) — which is why every driver identifies
+        itself right after opening, inside ``connect()``."""
         with self.lock, self._mapped("open"):
             if self._res is not None:
                 return
