@@ -17,7 +17,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="DIR", default=None,
                    help="run folder to create (default: runs/<sequence>-<UTC time>)")
     p.add_argument("--seed", type=int, default=None,
-                   help="twin seed (default: random; stored in the run for resume)")
+                   help="twin seed (default: the bench file's twin.seed, else random; stored "
+                        "in the run for resume)")
     p.add_argument("--time-scale", type=float, default=None, metavar="X",
                    help="twin only: really wait X seconds per simulated second "
                         "(default: no waiting)")
