@@ -88,8 +88,10 @@ def build_twin(bench: Any, seed: int, clock: Clock | None) -> Any:
     bench.require("geometry", "optics")
     params = TwinParams.from_mapping(bench.twin, file=str(bench.path)).with_overrides(
         {"seed": seed}, file=str(bench.path))
-    return Twin(bench.geometry, bench.optics, params, clock=clock or ManualClock(),
+    twin = Twin(bench.geometry, bench.optics, params, clock=clock or ManualClock(),
                 name=bench.name)
+    twin.require_layout_of_bench(file=str(bench.path))
+    return twin
 
 
 def default_seed(bench: Any) -> int:

@@ -34,9 +34,11 @@ def run(args: argparse.Namespace) -> int:
     ports = parse_ports(args.port)
     models = None
     if args.twin:
+        from drivers.clock import SYSTEM_CLOCK
         from sim.twin.rehearsal import rehearsal_models, twin_from_profile
 
-        models = rehearsal_models(twin_from_profile(args.twin, seed=args.seed))
+        models = rehearsal_models(twin_from_profile(args.twin, seed=args.seed,
+                                                    clock=SYSTEM_CLOCK))
     emus = start_emulators(host=args.host, ports=ports, models=models)
     stop = threading.Event()
     # SIGTERM (service managers, `kill`) and SIGINT both end the emulators cleanly; a shell that

@@ -19,7 +19,7 @@ import contextlib
 import socket
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -27,6 +27,8 @@ from drivers.clock import SYSTEM_CLOCK, Clock
 
 LOOPBACK = "127.0.0.1"
 MAX_LINE_BYTES = 64 * 1024
+#: chunks kept in each of an emulator's wire logs (rx_log, tx_log)
+WIRE_LOG_CHUNKS = 4096
 
 
 @dataclass
@@ -89,8 +91,12 @@ class EmulatorServer:
         self.clock = clock
         self.name = name or type(self).__name__
         self.faults = FaultInjector()
-        self.rx_log: list[bytes] = []
-        self.tx_log: list[bytes] = []
+        # the last chunks each way, for tests and debugging (bounded: a rehearsal streaming RTDE
+        # at 500 Hz for hours must not grow without limit)
+        self.rx_log: deque[bytes] = deque(maxlen=WIRE_LOG_CHUNKS)
+        #: requests a line handler raised on (the client gets no reply, the session goes on)
+        self.handler_errors: deque[str] = deque(maxlen=256)
+        self.tx_log: deque[bytes] = deque(maxlen=WIRE_LOG_CHUNKS)
         self._sock: socket.socket | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -292,7 +298,11 @@ class LineServer(EmulatorServer):
             while self.terminator in buf:
                 raw, buf = buf.split(self.terminator, 1)
                 line = raw.decode(self.encoding, errors="replace").strip("\r\n")
-                reply = self.handle_line(line, session)
+                try:
+                    reply = self.handle_line(line, session)
+                except Exception as exc:  # a request the model cannot take: no reply, no crash
+                    self.handler_errors.append(f"{line[:80]!r}: {type(exc).__name__}: {exc}")
+                    continue
                 if reply is not None:
                     self.send(conn, reply.encode(self.encoding) + self.reply_terminator)
                 if session.get("close"):

@@ -57,7 +57,7 @@ AXIS_ERRORS = {
     30: "COMMAND NOT ALLOWED DURING HOMING",
 }
 
-_PART_RE = re.compile(r"^(\d*)([A-Z]{2})(\?)?(.*)$")
+_PART_RE = re.compile(r"^(\d{0,2})([A-Z]{2})(\?)?(.*)$")  # axis: 1..3 here, at most 2 digits
 
 
 def error_message(code: int) -> str:

@@ -176,7 +176,7 @@ class KeithleyEmulator(LineServer):
         clock: Clock = SYSTEM_CLOCK,
         model: RadiometerModel | None = None,
         model_number: str = "6485",
-        line_frequency: float = 60.0,
+        line_frequency: float | None = None,
         seed: int = 0,
         name: str | None = None,
     ) -> None:
@@ -185,7 +185,10 @@ class KeithleyEmulator(LineServer):
             raise ValueError(f"model_number must be one of {sorted(IDN)}, got {model_number!r}")
         self.model_number = model_number
         self.model: RadiometerModel = model if model is not None else ConstantSource()
-        self.line_frequency = line_frequency
+        # the mains the meter integrates against: given, else the model's (a twin's
+        # radiometer.line_frequency_hz), else 60 Hz
+        self.line_frequency = float(line_frequency if line_frequency is not None
+                                    else getattr(self.model, "line_frequency_hz", 60.0))
         self.rng = np.random.default_rng(seed)
         self._t0 = clock.monotonic()
         self.state = _State()

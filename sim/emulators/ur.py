@@ -41,7 +41,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
-from drivers.clock import SYSTEM_CLOCK, Clock
+from drivers.clock import SYSTEM_CLOCK, Clock, ManualClock
 from drivers.errors import ProtocolError
 from drivers.universal_robots import rtde
 from drivers.universal_robots.dashboard import BANNER, RobotMode, SafetyMode
@@ -578,7 +578,7 @@ class RTDEServer(EmulatorServer):
                 if header is None:
                     return
                 try:
-                    size, ptype = rtde.unpack_header(header)
+                    size, ptype = rtde.unpack_header(header, max_size=0xFFFF)  # uint16
                 except ProtocolError:
                     return  # an impossible size: the controller drops such a client [U]
                 payload = self.recv_exact(conn, size - rtde.HEADER_SIZE) if size > 3 else b""
@@ -620,6 +620,7 @@ class RTDEServer(EmulatorServer):
             with s.send_lock:
                 s.started = False
                 self.send(conn, rtde.pack_packet(ptype, b"\x01"))
+            s.wake.set()
         elif ptype == PacketType.TEXT_MESSAGE:
             with contextlib.suppress(ProtocolError):
                 self.text_messages.append(rtde.decode_text_message(payload))
@@ -640,14 +641,23 @@ class RTDEServer(EmulatorServer):
         if valid:
             s.recipe = Recipe(rid, tuple(names), tuple(types))
             s.frequency = frequency
+            s.wake.set()  # a stream waiting out an old, slower period picks up the new one
         self._reply(conn, s, PacketType.CONTROL_PACKAGE_SETUP_OUTPUTS,
                     bytes([rid]) + ",".join(types).encode("ascii"))
 
     def _stream(self, conn: socket.socket, s: _RtdeSession) -> None:
-        """Send data packages at the recipe frequency while synchronisation is started."""
+        """Send data packages at the recipe frequency while synchronisation is started.
+
+        Scheduled against deadlines (``next += 1/f``), so the work of a package does not stretch
+        the period; a start, pause, new recipe or disconnect wakes the wait at once. On a
+        virtual clock (ManualClock) the wait advances that clock instead.
+        """
+        virtual = isinstance(self.clock, ManualClock)
+        due: float | None = None
         try:
             while s.alive and not self.stopping:
                 if not s.started:
+                    due = None
                     s.wake.wait(0.05)
                     s.wake.clear()
                     continue
@@ -660,7 +670,17 @@ class RTDEServer(EmulatorServer):
                         values = self.controller.outputs(s.recipe.names, now, speed)
                     s.last = (now, np.asarray(values.get("actual_TCP_pose", np.zeros(6))))
                     self.send(conn, s.recipe.pack(values))
-                self.clock.sleep(1.0 / s.frequency)
+                period = 1.0 / s.frequency
+                t = self.clock.monotonic()
+                due = t + period if due is None or due + period < t else due + period
+                delay = due - t
+                if delay <= 0:
+                    continue
+                if virtual:
+                    self.clock.sleep(delay)
+                elif s.wake.wait(delay):  # woken: a start, pause, recipe or disconnect
+                    s.wake.clear()
+                    due = None
         except OSError:
             s.alive = False
 

@@ -28,6 +28,7 @@ from bsdf_instrument.geometry import BenchGeometry, BenchOptics, SmrLayout
 from bsdf_instrument.planning import Characterisation, plan_fields
 from bsdf_instrument.units import ARCSEC
 from drivers.clock import Clock, ManualClock
+from drivers.errors import ConfigurationError
 from sim.twin.optics import (
     ReadingModel,
     angles_from_unit_vectors,
@@ -141,6 +142,7 @@ class Twin:
         self.rng = {s: np.random.default_rng(q) for s, q in zip(STREAMS, seeds, strict=True)}
         layouts = dict(geometry.layouts)
         layouts["S3"] = sample_layout(p.sample.smr_spacing_m, p.sample.smr_layout)
+        self.bench_geometry = geometry
         self.geometry = dataclasses.replace(geometry, layouts=layouts)
         self.optics = optics
         self.bsdf = sample_bsdf(p.sample)
@@ -152,6 +154,22 @@ class Twin:
         self.beta_cmd = 0.0
         self.beam_break_armed = 0
         self.t0 = self.clock.monotonic()
+
+    def require_layout_of_bench(self, *, file: str | None = None) -> None:
+        """Refuse a twin whose S3 SMRs (``twin.sample.smr_spacing_m`` / ``smr_layout``) are not
+        the bench geometry's (``geometry.smrs.S3``): a run aims the tracker at the bench file's
+        SMRs, so it would measure nothing (``validate`` changes the layout freely: it does not
+        aim). Raises ConfigurationError naming both."""
+        mine, bench = self.geometry.layouts["S3"], self.bench_geometry.layouts["S3"]
+        same = mine.names == bench.names and np.allclose(mine.coords, bench.coords, atol=1e-3)
+        if not same:
+            raise ConfigurationError(
+                f"the twin's S3 SMRs ({self.params.sample.smr_layout}, "
+                f"{self.params.sample.smr_spacing_m:g} m apart) are not the bench geometry's",
+                file=file, field="twin.sample.smr_spacing_m",
+                value=self.params.sample.smr_spacing_m,
+                hint="change geometry.smrs.S3 with it (the tracker aims at the geometry's SMRs), "
+                     "or leave the twin's sample layout at the geometry's")
 
     @classmethod
     def from_profile(cls, path: str | Path | Profile, overrides: dict[str, Any] | None = None,

@@ -21,6 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from bsdf_instrument.frames import Frame
+from drivers.clock import Clock
 from sim.emulators.emscon import BeamLost
 from sim.emulators.esp301 import TrapezoidStage
 from sim.emulators.ur import PerfectRobotModel
@@ -30,11 +31,16 @@ from sim.twin.physics import Twin
 Arr = NDArray[np.float64]
 
 
-def twin_from_profile(path_or_name: str | Path, seed: int | None = None) -> Twin:
+def twin_from_profile(path_or_name: str | Path, seed: int | None = None, *,
+                      clock: Clock | None = None) -> Twin:
     """The twin of a bench/profile file, or of a shipped bench by name (``csl-config1``);
-    ``seed`` overrides the profile's master seed (None keeps it)."""
+    ``seed`` overrides the profile's master seed (None keeps it); ``clock`` the twin's clock
+    (``bsdf-bench emulate`` gives the system clock, so source drift follows wall time as the
+    emulators do). Refuses a twin S3 layout that differs from the bench file's."""
     overrides = None if seed is None else {"seed": int(seed)}
-    return Twin.from_profile(bench_path(path_or_name), overrides)
+    twin = Twin.from_profile(bench_path(path_or_name), overrides, clock=clock)
+    twin.require_layout_of_bench()
+    return twin
 
 
 def pose6_to_frame(pose6: ArrayLike) -> Frame:
@@ -179,6 +185,11 @@ class TwinRadiometerModel:
 
     def __init__(self, twin: Twin) -> None:
         self.twin = twin
+
+    @property
+    def line_frequency_hz(self) -> float:
+        """The twin's mains frequency, which the emulated meter integrates against."""
+        return float(self.twin.params.radiometer.line_frequency_hz)
 
     def current(self, now: float) -> float:
         return self.twin.detector_current() + self.twin.params.radiometer.dark_a

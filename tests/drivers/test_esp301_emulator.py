@@ -219,3 +219,13 @@ def test_registry_builds_the_driver_from_a_bench_entry(emulator: Esp301Emulator,
     assert isinstance(stage, ESP301Stage) and stage.home_mode == 2
     assert stage.connect().model == "ESP301"
     stage.close()
+
+
+def test_an_absurd_axis_prefix_is_error_6_not_a_dead_session(emulator: Esp301Emulator) -> None:
+    sock, ask = _session(emulator.port)
+    try:
+        sock.sendall(b"9" * 5000 + b"TP?\r")
+        assert ask(b"TE?\r") == b"6"  # command does not exist; the session goes on
+        assert ask(b"VE?\r").startswith(b"ESP301")
+    finally:
+        sock.close()

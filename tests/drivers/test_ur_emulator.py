@@ -345,3 +345,50 @@ def test_local_control_is_refused_before_any_script_is_sent(emu):
     robot.close()
     emu.controller.run_script("movel(p[0.3,0,0.4,0,3.14,0], a=1.2, v=0.25)")
     assert emu.controller.script_errors[-1].startswith("ignored in local control")
+
+
+def test_rtde_new_recipe_wakes_a_slow_stream_and_large_requests_are_answered(emu):
+    """A stream set up at 0.2 Hz, paused and set up again at 125 Hz resumes at once (the old
+    5 s period does not finish first); a setup request over 4096 bytes (the size field is
+    uint16) gets its reply."""
+    names = b"timestamp"
+    with socket.create_connection(("127.0.0.1", emu.ports["rtde"]), timeout=3) as s:
+        _send(s, ord("V"), struct.pack(">H", 2))
+        assert _packet(s) == (ord("V"), b"\x01")
+        _send(s, ord("O"), struct.pack(">d", 0.2) + names)
+        assert _packet(s)[0] == ord("O")
+        _send(s, ord("S"))
+        assert _packet(s) == (ord("S"), b"\x01")
+        assert _packet(s)[0] == ord("U")  # the first package, then a 5 s period
+        _send(s, ord("P"))
+        while (pkt := _packet(s))[0] == ord("U"):
+            pass
+        assert pkt == (ord("P"), b"\x01")
+        _send(s, ord("O"), struct.pack(">d", 125.0) + names)
+        assert _packet(s)[0] == ord("O")
+        _send(s, ord("S"))
+        assert _packet(s) == (ord("S"), b"\x01")
+        t0 = time.monotonic()
+        for _ in range(3):
+            assert _packet(s)[0] == ord("U")
+        assert time.monotonic() - t0 < 2.0  # not waiting out the 0.2 Hz period
+        _send(s, ord("P"))
+        while (pkt := _packet(s))[0] == ord("U"):
+            pass
+        many = b",".join([b"actual_TCP_pose"] * 300)  # 4800 bytes
+        _send(s, ord("O"), struct.pack(">d", 125.0) + many)
+        ptype, payload = _packet(s)
+        assert ptype == ord("O") and payload[1:].count(b"VECTOR6D") == 300
+
+
+def test_absurd_urscript_is_an_error_not_a_dead_session(emu):
+    robot = _robot(emu)
+    robot.power_on()
+    with socket.create_connection(("127.0.0.1", emu.ports["script"]), timeout=2) as s:
+        s.sendall(b"movel(p[0.3,-0.1,0.4,1e308,1e308,0], a=1, v=1)\n")
+        s.sendall(b"movel(p[0.31,-0.1,0.4,2.2,2.2,0.0], a=1, v=1)\n")
+        deadline = time.monotonic() + 2
+        while len(emu.controller.script_log) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    assert len(emu.controller.script_log) >= 2  # the session took the next line too
+    robot.close()

@@ -81,3 +81,17 @@ def test_bench_stage_angles_must_increase(tmp_path: Path, cli) -> None:
     rc, _, err = cli("sequence", "check", DEMO, "--bench", bench)
     assert rc == 2
     assert "geometry.detector.characterisation_betas_deg: stage angles must be strictly" in err
+
+
+def test_a_twin_sample_layout_unlike_the_bench_geometry_is_refused(tmp_path: Path, cli) -> None:
+    """The tracker aims at the bench file's S3 SMRs: a twin whose sample SMRs are elsewhere
+    would only ever break the beam. Refused before the run folder exists."""
+    shipped = Path(__file__).parents[2] / "sim" / "benches" / "csl-config1.yaml"
+    text = shipped.read_text(encoding="utf-8")
+    assert "sample: {smr_spacing_m: 0.6, smr_layout: square," in text
+    bench = tmp_path / "bench.yaml"
+    bench.write_text(text.replace("sample: {smr_spacing_m: 0.6, smr_layout: square,",
+                                  "sample: {smr_spacing_m: 0.3, smr_layout: square,"))
+    rc, _, err = cli("run", DEMO, "--bench", bench, "--out", tmp_path / "run")
+    assert rc == 2 and "twin.sample.smr_spacing_m" in err and "not the bench geometry's" in err
+    assert not (tmp_path / "run").exists()

@@ -168,3 +168,15 @@ def test_robot_move_puts_the_sample_smrs_where_the_twins_true_s3_does(
     seen_error = np.linalg.norm(seen - perfect, axis=1)
     assert np.all(robot_error > 20 * sigma)  # the twin's arm error dwarfs the tracker noise
     np.testing.assert_allclose(seen_error, robot_error, atol=SIGMA_BOUND * np.sqrt(3) * sigma)
+
+
+def test_the_emulated_meter_integrates_against_the_twins_mains_frequency() -> None:
+    from sim.emulators.keithley import KeithleyEmulator
+
+    twin = twin_from_profile("csl-config1")
+    hz = twin.params.radiometer.line_frequency_hz
+    emu = KeithleyEmulator(port=0, model=rehearsal_models(twin)["radiometer"])
+    assert emu.line_frequency == hz == 50.0  # SYST:LFR? answers it; NPLC limits follow it
+    assert KeithleyEmulator(port=0).line_frequency == 60.0
+    assert KeithleyEmulator(port=0, model=rehearsal_models(twin)["radiometer"],
+                            line_frequency=60.0).line_frequency == 60.0
