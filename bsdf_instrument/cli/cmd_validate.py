@@ -23,7 +23,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        ("lambertian", "Lambertian BSDF error at 70°, uncompensated/compensated")):
         p = sub.add_parser(name, help=text, description=text)
         p.add_argument("--profile", action="append", metavar="FILE",
-                       help="twin profile (bench file with a twin: section); repeatable; "
+                       help="twin profile (bench file with a twin: section, or a shipped "
+                            "name such as csl-config1); repeatable; "
                             "default: both shipped CSL configurations")
         p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                        help="override a twin parameter by dotted name, e.g. tracker.sigma_m=5e-6,"
@@ -50,6 +51,7 @@ def _overrides(items: list[str]) -> dict[str, str]:
 
 def run(args: argparse.Namespace) -> int:
     from drivers.errors import ConfigurationError
+    from sim.resources import bench_path
     from sim.twin import validate
     from sim.twin.params import parameter_names
     from sim.twin.physics import Twin
@@ -68,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     profiles = args.profile or [str(p) for p in shipped_profiles()]
     results: list[dict[str, Any]] = []
     for prof in profiles:
-        twin = Twin.from_profile(prof, overrides)
+        twin = Twin.from_profile(bench_path(prof), overrides)  # a file, or a shipped name
         if args.experiment == "table2":
             results.append(validate.table2(twin, args.fields, args.seed))
         else:

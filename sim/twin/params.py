@@ -14,6 +14,7 @@ does not reshuffle the others.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -233,6 +234,19 @@ class TwinParams:
             if isinstance(value, float) and value < 0 and name != "seed":
                 raise ConfigurationError(f"must be >= 0 {unit}", file=file, field=name,
                                          value=value)
+            if isinstance(value, int) and not isinstance(value, bool) and name != "seed" \
+                    and value < 1:
+                raise ConfigurationError("must be an integer >= 1", file=file, field=name,
+                                         value=value)
+        park = self.robot.park_translation_m
+        if len(park) != 3:
+            raise ConfigurationError("must be 3 numbers [x, y, z] m", file=file,
+                                     field="robot.park_translation_m", value=list(park))
+        ranges = self.radiometer.ranges_a
+        if not ranges or any(not r > 0 for r in ranges) or any(
+                b <= a for a, b in itertools.pairwise(ranges)):
+            raise ConfigurationError("must be positive ranges in increasing order (A)", file=file,
+                                     field="radiometer.ranges_a", value=list(ranges))
         prob = self.tracker.beam_break_prob
         if not 0.0 <= prob < 1.0:
             raise ConfigurationError("must be in [0, 1)", file=file,
