@@ -193,6 +193,7 @@ class KeithleyEmulator(LineServer):
         self._t0 = clock.monotonic()
         self.state = _State()
         self.errors: deque[int] = deque()
+        self.esr = 0  # standard event status register (IEEE 488.2): error bits set by _push
         self._commands = self._build_tree()
 
     # -- tree -------------------------------------------------------------------------------
@@ -246,12 +247,16 @@ class KeithleyEmulator(LineServer):
             return None
         if header == "*CLS":
             self.errors.clear()
+            self.esr = 0
             return None
+        if header == "*ESR?":  # read and clear
+            value, self.esr = self.esr, 0
+            return str(value)
         if header == "*OPC?":
             return "1"
         if header in ("*OPC", "*WAI", "*ESE", "*SRE"):
             return None
-        if header in ("*ESR?", "*STB?", "*TST?", "*ESE?", "*SRE?"):
+        if header in ("*STB?", "*TST?", "*ESE?", "*SRE?"):
             return "0"
         raise ScpiError(-113)
 
@@ -298,6 +303,9 @@ class KeithleyEmulator(LineServer):
         raise ScpiError(-113)
 
     def _push(self, code: int) -> None:
+        # IEEE 488.2 event bits: command error (CME 32) for -1xx, execution (EXE 16) -2xx,
+        # device-dependent (DDE 8) -3xx and positive codes, query error (QYE 4) -4xx
+        self.esr |= {1: 32, 2: 16, 3: 8, 4: 4}.get(-code // 100, 8)
         if len(self.errors) >= QUEUE_SIZE:
             self.errors[-1] = -350
             return

@@ -374,6 +374,10 @@ class URController:
         self.model.stop(now)
         return "Stopped", False
 
+    def _d_pause(self, now: float) -> tuple[str, bool]:
+        self.model.stop(now)  # an interactive script has nothing to hold: motion stops [U]
+        return "Pausing program", False
+
     def _d_running(self, now: float) -> tuple[str, bool]:
         return f"Program running: {str(self.model.moving(now)).lower()}", False
 
@@ -407,6 +411,7 @@ class URController:
         "close safety popup": _d_close_safety_popup,
         "close popup": _d_close_popup,
         "stop": _d_stop,
+        "pause": _d_pause,
         "running": _d_running,
         "programState": _d_program_state,
         "is in remote control": _d_remote,

@@ -298,3 +298,11 @@ def test_registry_builds_both_models(tmp_path: Path) -> None:
         assert short[-4:] in meter.connect().model
         meter.close()
         pyvisa.ResourceManager(lib).close()
+
+
+def test_esr_reports_the_error_classes_and_clears_on_read(emulator: KeithleyEmulator) -> None:
+    with socket.create_connection(("127.0.0.1", emulator.port), timeout=2) as sock:
+        assert _ask(sock, b"*ESR?\n") == b"0"
+        sock.sendall(b"BOGUS:HEADER\n")
+        assert _ask(sock, b"*ESR?\n") == b"32"  # CME: -113 undefined header
+        assert _ask(sock, b"*ESR?\n") == b"0"  # read clears it
