@@ -17,6 +17,7 @@ resumed run never duplicates a point.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import operator
@@ -469,7 +470,8 @@ class RunLock:
             os.close(fd)  # closing the descriptor drops the flock
 
     def __del__(self) -> None:
-        self.release()
+        with contextlib.suppress(Exception):  # at interpreter exit os may already be gone
+            self.release()
 
 
 def build_metadata(bench: BenchConfig, sequence: SequenceConfig, run_id: str,
