@@ -91,7 +91,7 @@ def two_rotation_factors(
     gamma1 = np.arctan2(sin1, cos1)
     small = sin1 < 1e-15
     axis1 = np.where(small[..., None], _any_perpendicular(a), axis1)
-    gamma1 = np.where(small & (cos1 > 0), 0.0, gamma1)
+    gamma1 = np.where(small, 0.0, gamma1)  # parallel; antiparallel is taken by the flip below
     # Near antiparallel the axis a × n is mostly rounding (its direction errs by ~ε/sin γ, the
     # result by ~γ·ε/sin γ: 4.6" at sin γ = 1e-12). There, turn half a turn first (P·a = −a)
     # and then by π − γ, where the same axis error costs only ~ε. Any R1 that puts V_inc on

@@ -202,8 +202,7 @@ def _consistent_beta(
     slope = np.gradient(table.alpha, table.beta)
     for _ in range(steps):
         obs = observation_slerp(table, beta)
-        residual = alpha - np.arctan2(np.linalg.norm(np.cross(char.incident_s0, obs), axis=-1),
-                                      obs @ char.incident_s0)
+        residual = alpha - angle_between(char.incident_s0, obs)
         if not np.any(np.abs(residual) > _BETA_CONVERGED_RAD):
             return beta, obs  # converged: the vectors at this β are the answer
         beta = np.clip(beta + residual / np.interp(beta, table.beta, slope), lo, hi)

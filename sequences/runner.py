@@ -192,6 +192,15 @@ def check_roles(bench: Any, sequence: Any) -> None:
     bench.require("geometry", *dict.fromkeys(needed))
 
 
+def check_sequence(bench: Any, sequence: Any) -> None:
+    """The checks of a sequence on a bench that need no motion plan: instruments present,
+    fields reachable, calibrations from other runs usable (``run`` and ``sequence check``;
+    ``run`` then checks the limits)."""
+    check_roles(bench, sequence)
+    check_reachable(bench, sequence)
+    check_calibration_sources(bench, sequence)
+
+
 def check_reachable(bench: Any, sequence: Any) -> None:
     """Refuse, before anything moves, a field whose α (eq. 12) lies outside the stage angles the
     characterisation will cover (α(β) ≈ |β|, with a small margin for the as-built offsets)."""
@@ -313,10 +322,8 @@ def prepare_new(
 
     sequence = load_sequence(sequence_file(sequence_path))
     bench = load_bench(bench_file(bench_path))
-    check_roles(bench, sequence)
-    check_reachable(bench, sequence)
+    check_sequence(bench, sequence)
     check_limits(bench, sequence)
-    check_calibration_sources(bench, sequence)
     run_dir = Path(out) if out is not None else default_run_dir(sequence)
     if (run_dir / "run.sqlite").exists():
         raise ConfigurationError("this folder already holds a run", file=str(run_dir),

@@ -31,19 +31,11 @@ def run(args: argparse.Namespace) -> int:
         print(schema_text(), end="")
         return 0
     from bsdf_instrument.config import load_bench, load_sequence
-    from sequences.runner import (
-        bench_file,
-        check_calibration_sources,
-        check_reachable,
-        check_roles,
-        sequence_file,
-    )
+    from sequences.runner import bench_file, check_sequence, sequence_file
 
     sequence = load_sequence(sequence_file(args.sequence))
     bench = load_bench(bench_file(args.bench))
-    check_roles(bench, sequence)
-    check_reachable(bench, sequence)
-    check_calibration_sources(bench, sequence)
+    check_sequence(bench, sequence)
     print(f"sequence {sequence.name!r} on bench {bench.name!r}: ok")
     for spec in sequence.phases:
         n = "" if spec.fields is None else f", {len(spec.fields)} fields"

@@ -248,10 +248,8 @@ def _geometry(g: dict[str, Any], ctx: schema.Context) -> BenchGeometry:
                             hint="move one SMR off the line through the others")
         layouts[frame] = layout
     det = g["detector"]
-    betas = np.asarray(det["characterisation_betas_deg"], float)
-    if np.any(np.diff(betas) <= 0):
-        raise ctx.error(("geometry", "detector", "characterisation_betas_deg"),
-                        "stage angles must be strictly increasing", betas.tolist())
+    ctx.require_increasing(("geometry", "detector", "characterisation_betas_deg"),
+                           det["characterisation_betas_deg"])
     try:
         return BenchGeometry(
             layouts=layouts,

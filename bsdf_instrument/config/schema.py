@@ -10,6 +10,7 @@ Values stay in file units (deg, m, arcsec) here; the loaders convert to SI.
 from __future__ import annotations
 
 import difflib
+import itertools
 import math
 import re
 from collections.abc import Callable, Iterator
@@ -49,6 +50,12 @@ class Context:
         doc = self.file_of(path) if self.file_of else self.doc
         return ConfigurationError(message, file=doc.file, line=doc.line_of(path),
                                   field=dotted(path) or None, value=value, hint=hint)
+
+    def require_increasing(self, path: PathKey, values: Any) -> None:
+        """Stage angles (an α(β) table's abscissa) must be strictly increasing."""
+        v = [float(x) for x in values]
+        if any(b <= a for a, b in itertools.pairwise(v)):
+            raise self.error(path, "stage angles must be strictly increasing", v)
 
 
 def _show(value: object) -> str:

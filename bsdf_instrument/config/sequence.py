@@ -154,8 +154,5 @@ def _check_phase_order(phases: list[PhaseSpec], ctx: schema.Context) -> None:
                                 "calibration from another run, whose characterisation it "
                                 "adopts)", spec.kind, hint="put `- characterise: {}` first")
         if spec.kind == "characterise" and spec.params.get("betas_deg"):
-            betas = np.asarray(spec.params["betas_deg"], float)
-            if np.any(np.diff(betas) <= 0):
-                raise ctx.error((*where, "betas_deg"), "stage angles must be strictly "
-                                "increasing", betas.tolist())
+            ctx.require_increasing((*where, "betas_deg"), spec.params["betas_deg"])
         seen[spec.kind] = spec.index
