@@ -10,15 +10,17 @@ which would leave SO(3).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy import optimize
 from scipy.spatial import cKDTree
 
 from bsdf_instrument.alignment import field_vectors
-from bsdf_instrument.rotations import exp_map, is_rotation, log_map
+from bsdf_instrument.rotations import exp_map, geodesic_angle, is_rotation, log_map
 
 _METHODS = ("nearest", "idw")
 
@@ -108,22 +110,48 @@ class CompensationTable:
         dist, idx = tree.query(flat, k=kk, workers=-1 if len(flat) >= 4096 else 1)
         dist = dist.reshape(len(flat), kk)
         idx = idx.reshape(len(flat), kk)
+        R, T = self._blend(dist, idx, method, power)
+        return R.reshape((*lead, 3, 3)), T.reshape((*lead, 3)), idx[:, 0].reshape(lead)
+
+    def _blend(self, dist: np.ndarray, idx: np.ndarray, method: str, power: float
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Corrections ``(Q, 3, 3)``, ``(Q, 3)`` from the neighbours ``idx (Q, kk)`` at key
+        distances ``dist``, nearest first: the first one's (nearest), or their IDW blend on
+        the tangent space of the first one (idw)."""
         nearest = idx[:, 0]
         if method == "nearest":
-            R = self.r_corr[nearest]
-            T = self.t_corr[nearest]
-        else:
-            exact = dist[:, :1] <= 1e-12
-            with np.errstate(divide="ignore"):
-                w = np.where(exact, 0.0, 1.0 / np.maximum(dist, 1e-300) ** power)
-            w = np.where(exact, np.eye(kk)[0][None, :], w)
-            w = w / w.sum(axis=1, keepdims=True)
-            base = self.r_corr[nearest]  # (Q, 3, 3)
-            rel = np.swapaxes(base, -1, -2)[:, None] @ self.r_corr[idx]  # (Q, kk, 3, 3)
-            omega = np.einsum("qk,qki->qi", w, log_map(rel))
-            R = base @ exp_map(omega)
-            T = np.einsum("qk,qki->qi", w, self.t_corr[idx])
-        return R.reshape((*lead, 3, 3)), T.reshape((*lead, 3)), nearest.reshape(lead)
+            return self.r_corr[nearest], self.t_corr[nearest]
+        kk = idx.shape[1]
+        exact = dist[:, :1] <= 1e-12
+        with np.errstate(divide="ignore"):
+            w = np.where(exact, 0.0, 1.0 / np.maximum(dist, 1e-300) ** power)
+        w = np.where(exact, np.eye(kk)[0][None, :], w)
+        w = w / w.sum(axis=1, keepdims=True)
+        base = self.r_corr[nearest]  # (Q, 3, 3)
+        rel = np.swapaxes(base, -1, -2)[:, None] @ self.r_corr[idx]  # (Q, kk, 3, 3)
+        omega = np.einsum("qk,qki->qi", w, log_map(rel))
+        return base @ exp_map(omega), np.einsum("qk,qki->qi", w, self.t_corr[idx])
+
+    def leave_one_out(self, method: str = "nearest", k: int = 4, power: float = 2.0
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """Cross-validation of the lookup: for each calibrated field, the angle (rad) between
+        its own correction and the one ``method`` gives from the *other* fields, and its key
+        distance to the nearest other field. ``(K,)`` each; empty below two fields."""
+        if method not in _METHODS:
+            raise ValueError(f"unknown lookup method {method!r}; choose 'nearest' or 'idw'")
+        n = len(self)
+        if n < 2:
+            return np.zeros(0), np.zeros(0)
+        kk = min(int(k), n - 1) if method == "idw" else 1
+        tree: cKDTree = self._tree  # type: ignore[attr-defined]
+        dist, idx = tree.query(field_keys(self.fields), k=kk + 1)
+        dist, idx = dist.reshape(n, kk + 1), idx.reshape(n, kk + 1)
+        # each field's own entry (distance 0, not always in column 0 when keys repeat) last
+        order = np.argsort(idx == np.arange(n)[:, None], axis=1, kind="stable")[:, :kk]
+        dist = np.take_along_axis(dist, order, axis=1)
+        idx = np.take_along_axis(idx, order, axis=1)
+        R, _ = self._blend(dist, idx, method, power)
+        return np.asarray(geodesic_angle(R, self.r_corr), float), dist[:, 0]
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-safe form (angles rad, lengths m, matrices row-major), for the run store."""
@@ -146,3 +174,31 @@ class CompensationTable:
             np.asarray(d["t_corr"], float),
             dict(d.get("metadata", {})),
         )
+
+
+def distance_rate(angles: ArrayLike, distances: ArrayLike, floor_rad: float = 0.0) -> float:
+    """Growth of the lookup's error with key distance, from a cross-validation
+    (:meth:`CompensationTable.leave_one_out`): ``r`` (rad per component per key unit) of the
+    per-component variance ``2·floor² + (r·d)²`` that maximises the Gaussian likelihood of the
+    left-out angles (three components each: ``angle² ~ 3·v(d)``). ``floor_rad`` is one
+    calibrated correction's own error per component (the calibration's after-RMS): a left-out
+    comparison carries two of them, which are not growth. 0 without distances."""
+    w = np.asarray(angles, float) ** 2
+    d2 = np.asarray(distances, float) ** 2
+    ok = np.isfinite(w) & np.isfinite(d2)
+    w, d2 = w[ok], d2[ok]
+    far = d2 > 1e-18
+    if not far.any():
+        return 0.0
+    a = 2.0 * float(floor_rad) ** 2
+    if a <= 0.0:  # the maximum-likelihood rate has a closed form
+        return float(np.sqrt(np.mean(w[far] / (3.0 * d2[far]))))
+
+    def nll(log_r: float) -> float:
+        v = a + math.exp(2.0 * log_r) * d2
+        return float(np.sum(3.0 * np.log(v) + w / v))
+
+    top = math.log(max(float(np.sqrt(np.max(w[far] / d2[far]))), 1e-12)) + 1.0
+    best = optimize.minimize_scalar(nll, bounds=(top - 40.0, top), method="bounded",
+                                    options={"xatol": 1e-6})
+    return float(math.exp(best.x))

@@ -9,8 +9,9 @@ sequence field, when it exceeds the memory available:
   (tracemalloc and the peak RSS over 2,000-20,000 fields; a whole run 26-31 kB:
   ``tests/benchmarks/bench_memory.py`` prints the figures); :data:`BYTES_PER_FIELD` adds a
   margin, and the preflight checks all phases as one command stream;
-* acquire's neighbour-error step keeps one float per pair of calibrated fields
-  (:func:`sequences.phases.acquire.neighbour_error_rad`): :data:`BYTES_PER_PAIR`;
+* acquire's neighbour-error step, a leave-one-out over the calibrated fields with a few
+  neighbours each (:func:`sequences.phases.acquire.neighbour_error_rad`):
+  :data:`BYTES_PER_CALIBRATED`;
 * :data:`BASE_BYTES`: the interpreter with numpy, scipy, the twin and the store.
 
 The available memory (:func:`available_bytes`) is the least of the kernel's ``MemAvailable``,
@@ -33,7 +34,7 @@ from bsdf_instrument.config.yamlio import dotted, load_text
 from drivers.errors import ConfigurationError
 
 BYTES_PER_FIELD = 32 * 1024  # measured 25.6-29.5 kB per field (see the module docstring)
-BYTES_PER_PAIR = 8  # one float64 rate per pair of calibrated fields
+BYTES_PER_CALIBRATED = 4096  # idw's 4 neighbours' rotations and their logs, with margin
 BASE_BYTES = 256 * 1024 * 1024  # interpreter, numpy/scipy, twin, store: ~100 MB measured
 GB = 1e9
 
@@ -100,8 +101,7 @@ def estimate(sequence: Any, calibrated_in: Callable[[str], int] = calibration_si
             calibrated = max(calibrated, k)
         if n > biggest[0]:
             biggest = (n, ("phases", spec.index, spec.kind, _fields_key(spec)))
-    pairs = calibrated * (calibrated - 1) // 2
-    need = BASE_BYTES + BYTES_PER_FIELD * total + BYTES_PER_PAIR * pairs
+    need = BASE_BYTES + BYTES_PER_FIELD * total + BYTES_PER_CALIBRATED * calibrated
     return MemoryEstimate(total, calibrated, need, dotted(biggest[1]), biggest[1])
 
 

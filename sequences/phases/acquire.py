@@ -44,7 +44,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from bsdf_instrument.bsdf import bsdf_uncertainty
-from bsdf_instrument.compensation import field_keys
+from bsdf_instrument.compensation import distance_rate, field_keys
 from bsdf_instrument.error_model import (
     angle_error,
     characterisation_error,
@@ -52,7 +52,6 @@ from bsdf_instrument.error_model import (
 )
 from bsdf_instrument.ordering import order_fields
 from bsdf_instrument.planning import FieldPlan, plan_fields
-from bsdf_instrument.rotations import geodesic_angle
 from bsdf_instrument.timing import (
     BenchTimeModel,
     robot_path_times,
@@ -110,10 +109,52 @@ def reference_and_dark(ctx: RunContext, phase: PhaseRef) -> dict[str, float]:
             f"the source reference is not positive (S_src − dark = {s_src:.4g} A)",
             hint="check the source, the shutter and that the detector looks into the beam")
     ref = {"s_src": s_src, "s_src_std": math.hypot(src_std, dark_std), "s_dark": dark,
-           "s_dark_std": dark_std, "time": t}
+           "s_dark_std": dark_std, "time": t, "at": float(ctx.clock.monotonic())}
     ctx.log.info("reference", s_src_a=s_src, s_src_std_a=ref["s_src_std"], s_dark_a=dark)
     ctx.store.record_event("reference", phase=phase.key, **ref)
     return ref
+
+
+#: bench minutes between source references in an acquisition (``reference.every_min``)
+DEFAULT_REFERENCE_EVERY_MIN = 30.0
+
+
+class SourceReference:
+    """The source reference the points are divided by, renewed every ``every_s`` of bench
+    time (park, dark, S_src: :func:`reference_and_dark`), and the drift it carries: u(S_src) of
+    a point is the reference's own noise and the drift since it, rate·Δt/√3 (a drift of unknown
+    sign up to rate·Δt, rectangular). The rate is the larger of the bench's stated one
+    (``optics.source_drift_rel_per_h``) and the one the last two references measured."""
+
+    def __init__(self, ctx: RunContext, phase: PhaseRef, every_s: float,
+                 stated_rel_per_h: float) -> None:
+        self.ctx, self.phase, self.every_s = ctx, phase, float(every_s)
+        self.stated = float(stated_rel_per_h) / 3600.0
+        self.rate = self.stated
+        self.ref: dict[str, float] = {}
+        self.renewals = 0
+
+    def measure(self) -> dict[str, float]:
+        """A fresh reference and dark; the measured drift rate from the one before."""
+        prev = self.ref
+        self.ref = reference_and_dark(self.ctx, self.phase)
+        if prev:
+            dt = self.ref["at"] - prev["at"]
+            measured = (abs(self.ref["s_src"] - prev["s_src"]) / dt / self.ref["s_src"]
+                        if dt > 0 else 0.0)
+            self.rate = max(self.stated, measured)
+            self.renewals += 1
+            self.ctx.log.info("source_drift", change_rel=self.ref["s_src"] / prev["s_src"] - 1,
+                              over_min=dt / 60.0, rate_rel_per_h=self.rate * 3600.0)
+        return self.ref
+
+    def due(self) -> bool:
+        return bool(self.ref) and self.ctx.clock.monotonic() - self.ref["at"] >= self.every_s
+
+    def s_src_std(self) -> float:
+        """1σ of S_src now: the reference's noise and the drift since it (A)."""
+        dt = max(self.ctx.clock.monotonic() - self.ref["at"], 0.0)
+        return math.hypot(self.ref["s_src_std"], self.ref["s_src"] * self.rate * dt / math.sqrt(3))
 
 
 def angle_error_rad(ctx: RunContext, table: Any) -> tuple[float, float, float]:
@@ -135,44 +176,26 @@ def angle_error_rad(ctx: RunContext, table: Any) -> tuple[float, float, float]:
     return control, charac, float(angle_error(control, charac))
 
 
-#: pairs of calibrated fields compared per block: bounds the temporaries of the rate step to
-#: a few tens of MB whatever the table's size (sequences.memory counts the rest)
-PAIR_BLOCK = 1 << 16
+def neighbour_error_rad(table: Any, fields: np.ndarray, method: str = "nearest",
+                        floor_rad: float = 0.0) -> tuple[np.ndarray, float]:
+    """Extra orientation error (1σ per S0 component) of a field that was not calibrated: the
+    rate at which the lookup's error grows with the key distance to the nearest calibrated
+    field, from leaving each calibrated field out in turn and looking it up from the others
+    with the phase's ``method`` (:meth:`CompensationTable.leave_one_out`,
+    :func:`bsdf_instrument.compensation.distance_rate`, ``floor_rad`` a calibrated
+    correction's own error per component), times that distance. Returns
+    (per-field error rad, rate rad per unit key distance); zeros without two fields.
 
-
-def neighbour_error_rad(table: Any, fields: np.ndarray) -> tuple[np.ndarray, float]:
-    """Extra orientation error of applying the *nearest* calibrated correction to a field that
-    was not calibrated: the rate at which the corrections change between calibrated fields
-    (median over pairs of angle(R_a, R_b) / key distance) times the distance to the nearest one.
-    Returns (per-field error rad, rate rad per unit key distance); zeros without two fields.
-
-    Memory: one float per pair of calibrated fields (the median needs them all), the pairs
-    formed in blocks of :data:`PAIR_BLOCK`, and the nearest distances from a k-d tree, so
-    nothing is (fields × calibrated) or (calibrated² × 3 × 3) as a whole."""
+    Memory: the cross-validation holds a few neighbours per calibrated field and the nearest
+    distances come from a k-d tree, so nothing is (fields × calibrated) or calibrated²."""
     f = np.asarray(fields, float)
     if table is None or len(table) < 2:
         return np.zeros(len(f)), 0.0
-    keys = field_keys(table.fields)
-    r_corr = np.asarray(table.r_corr, float)
-    n = len(keys)
-    rates = np.empty(n * (n - 1) // 2)
-    count = 0
-    columns = np.arange(n)
-    rows_per_block = max(1, PAIR_BLOCK // n)
-    for start in range(0, n - 1, rows_per_block):
-        rows = np.arange(start, min(n - 1, start + rows_per_block))
-        i, j = np.nonzero(rows[:, None] < columns[None, :])
-        i = rows[i]
-        d = np.linalg.norm(keys[i] - keys[j], axis=-1)
-        ok = d > 1e-9
-        w = np.asarray(geodesic_angle(r_corr[i[ok]], r_corr[j[ok]]), float)
-        k = int(ok.sum())
-        rates[count:count + k] = w / d[ok]
-        count += k
-    if not count:
+    angles, dists = table.leave_one_out(method)
+    rate = distance_rate(angles, dists, floor_rad)
+    if rate == 0.0:
         return np.zeros(len(f)), 0.0
-    rate = float(np.median(rates[:count], overwrite_input=True))
-    dist, _ = cKDTree(keys).query(field_keys(f).reshape(-1, 6), k=1)
+    dist, _ = cKDTree(field_keys(table.fields)).query(field_keys(f).reshape(-1, 6), k=1)
     return rate * np.asarray(dist, float).reshape(len(f)), rate
 
 
@@ -293,8 +316,10 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
                                  file=str(ctx.bench.path))
     omega = float(optics.omega_det_sr)
     control0, charac, _ = angle_error_rad(ctx, table)
-    extra, rate = neighbour_error_rad(table, fields)
-    if table is not None and table.metadata.get("method") == "model":
+    modelled = table is not None and table.metadata.get("method") == "model"
+    extra, rate = (np.zeros(len(fields)), 0.0) if modelled else neighbour_error_rad(
+        table, fields, method, control0)
+    if modelled:
         # the identified arm's own residual (per component: the non-repeatable error and the
         # tracker's, which the fit could not explain) in quadrature with its prediction
         # uncertainty at the field; the neighbour term of a table lookup does not apply
@@ -339,7 +364,10 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
                                (park.rotation, park.origin, 0.0))
     ctx.log.info("acquisition_order", method=method, fields=int(visit.size),
                  predicted_s=float(forecast.sum()), file_order_predicted_s=float(file_s.sum()))
-    ref = reference_and_dark(ctx, phase) if todo else {}
+    every_min = float(params.get("reference", {}).get("every_min", DEFAULT_REFERENCE_EVERY_MIN))
+    source = SourceReference(ctx, phase, every_min * 60.0, optics.source_drift_rel_per_h)
+    if todo:
+        source.measure()
     twin = ctx.twin
     # per-field values as Python floats once: indexing numpy arrays per point costs more
     angles, betas = fields.tolist(), plan.beta.tolist()
@@ -355,31 +383,36 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
                                      plan.corrections(visit))
         ctx.log.info("acquisition_moves_verified", moves=int(visit.size), clear=verified)
     try:
-        _acquire_points(ctx, phase, plan, visit, ref, samples, omega, angles, betas, controls,
-                        rel_angles, bar, loop=loop, sigma_t=control0, charac=charac)
+        _acquire_points(ctx, phase, plan, visit, source, samples, omega, angles, betas,
+                        controls, rel_angles, bar, loop=loop, sigma_t=control0, charac=charac)
     finally:
         if guard is not None:
             guard.plan = None
     bar.close()
+    if source.renewals:
+        ctx.summary.setdefault("references_renewed", {})[phase.key] = source.renewals
     ctx.summary.setdefault("acquire_loop_wall_s", {})[phase.key] = time.perf_counter() - loop_start
     ctx.summary["bsdf_vs_true"] = compare_with_truth(ctx.store.points(phase=phase.key))
     ctx.log.info("acquired", points=ctx.summary["points"][phase.key], planned=len(fields))
 
 
 def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np.ndarray,
-                    ref: dict[str, float], samples: int, omega: float, angles: list[Any],
+                    source: SourceReference, samples: int, omega: float, angles: list[Any],
                     betas: list[float], controls: list[float], rel_angles: list[float],
                     bar: Any, *, loop: closed_loop.LoopSettings | None = None,
                     sigma_t: float = 0.0, charac: float = 0.0) -> None:
     """Per field in visiting order: move (command k of the guard's verified plan), with
     ``loop`` measure S3 and correct until within its tolerance (the point's control error is
     then the loop's posterior estimate, per component scatter ``sigma_t``), read, BSDF and its
-    1σ, store, log."""
+    1σ, store, log. The source reference is renewed between points when it is due."""
     from bsdf_instrument.store import PointRecord
 
     for k, i in enumerate(visit.tolist()):
         th_i, ph_i, th_s, ph_s = angles[i]
         with logs.bound(field=i):
+            if source.due():
+                source.measure()
+            ref = source.ref
             move_robot(ctx, *plan.pose(i), planned=k, correction=plan.correction(i))
             control_i = controls[i]
             if loop is not None:  # measure S3, correct until within tolerance
@@ -401,7 +434,7 @@ def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
             mean, sem, n, t = _read(ctx, samples)
             s_scat = mean - ref["s_dark"]
             s_scat_std = math.hypot(sem, ref["s_dark_std"])
-            value, std = bsdf_uncertainty(s_scat, s_scat_std, ref["s_src"], ref["s_src_std"],
+            value, std = bsdf_uncertainty(s_scat, s_scat_std, ref["s_src"], source.s_src_std(),
                                           omega, th_i, rel_angles[i])
             true = ctx.observe("point_measured", field_index=i).get("true_bsdf")
             rec = PointRecord(

@@ -70,10 +70,9 @@ def fields(n):
 table = CompensationTable(fields(k), Rotation.random(k, rng).as_matrix(), np.zeros((k, 3)))
 query = fields(5000)
 tracemalloc.start(); t = time.perf_counter()
-neighbour_error_rad(table, query)
+neighbour_error_rad(table, query, "idw")
 wall = time.perf_counter() - t; peak = tracemalloc.get_traced_memory()[1]
-print(json.dumps({"calibrated": k, "traced_peak_b": peak, "wall_s": wall,
-                  "pairs": k * (k - 1) // 2}))
+print(json.dumps({"calibrated": k, "traced_peak_b": peak, "wall_s": wall}))
 """
 
 
@@ -92,7 +91,7 @@ def _grid(n: int) -> tuple[int, int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from sequences.memory import BYTES_PER_FIELD, BYTES_PER_PAIR
+    from sequences.memory import BYTES_PER_CALIBRATED, BYTES_PER_FIELD
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--fields", type=int, nargs="+", default=[2000, 10000, 20000])
@@ -117,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
                               "rows": rows, "marginal": marginal}
     if a.calibrated:
         result["neighbour"] = _child(NEIGHBOUR, a.calibrated)
-        result["neighbour"]["estimate_b"] = BYTES_PER_PAIR * result["neighbour"]["pairs"]
+        result["neighbour"]["estimate_b"] = BYTES_PER_CALIBRATED * a.calibrated
     if a.json:
         print(json.dumps(result))
         return 0
@@ -132,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.calibrated:
         nb = result["neighbour"]
         print(f"neighbour step, {nb['calibrated']} calibrated × 5000 fields: traced peak "
-              f"{nb['traced_peak_b'] / 1e6:.0f} MB (pair term of the estimate "
+              f"{nb['traced_peak_b'] / 1e6:.0f} MB (calibrated-field term of the estimate "
               f"{nb['estimate_b'] / 1e6:.0f} MB), {nb['wall_s']:.1f} s")
     return 0
 

@@ -123,8 +123,8 @@ def test_the_neighbour_term_counts_pairs_of_calibrated_fields(tmp_path: Path) ->
     est = memory.estimate(load_sequence(p))
     assert est.calibrated == 1202 and est.fields == 1203
     assert est.field == "phases[1].calibrate.grid"
-    pairs = 1202 * 1201 // 2
-    assert est.bytes == memory.BASE_BYTES + memory.BYTES_PER_FIELD * 1203 + 8 * pairs
+    assert est.bytes == (memory.BASE_BYTES + memory.BYTES_PER_FIELD * 1203
+                         + memory.BYTES_PER_CALIBRATED * 1202)
     other = tmp_path / "other-run"
     p.write_text(CALIBRATED.format(step=0.1, calibration=other))
     assert memory.estimate(load_sequence(p), lambda folder: 50_000).calibrated == 50_000
@@ -151,12 +151,11 @@ def test_the_estimate_covers_the_neighbour_step() -> None:
     query = fields(5000)
     tracemalloc.start()
     try:
-        neighbour_error_rad(table, query)
+        neighbour_error_rad(table, query, "idw")
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
-    pairs = 1500 * 1499 // 2
-    assert peak <= memory.BYTES_PER_PAIR * pairs + memory.BASE_BYTES // 4, peak
+    assert peak <= memory.BYTES_PER_CALIBRATED * 1500 + memory.BASE_BYTES // 4, peak
 
 
 def test_available_memory_is_read_from_meminfo_and_the_cgroup(
