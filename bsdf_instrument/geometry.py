@@ -150,3 +150,6 @@ class BenchOptics:
     spot_diameter_m: float = 0.0
     pinhole_diameter_m: float | None = None
     focal_length_m: float | None = None
+    #: the source's stated power drift (relative, per hour; its datasheet's stability): the
+    #: acquisition's u(S_src) grows with the time since the reference by it (0: not stated)
+    source_drift_rel_per_h: float = 0.0

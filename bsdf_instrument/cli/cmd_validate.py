@@ -60,8 +60,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="calibration density (repeatable; default 6, 24, 48)")
     c.add_argument("--fine-control", action="append", choices=("table", "closed_loop"),
                    help="fine control at acquisition (repeatable; default table)")
+    c.add_argument("--loop-tolerance-arcsec", type=float, metavar="X",
+                   help="closed loop: keep a pose measured within X\" (geodesic; default "
+                        "the phase's, 8)")
+    c.add_argument("--loop-max-moves", type=int, metavar="N",
+                   help="closed loop: corrective moves per field at most (default 6)")
+    c.add_argument("--loop-smr-samples", type=int, metavar="N",
+                   help="closed loop: tracker shots per SMR per S3 measurement (default 1)")
     c.add_argument("--seed", type=int, default=0, metavar="S", help="run seed (default 0)")
     c.add_argument("--json", action="store_true", help="print JSON")
+
+
+def _loop_settings(args: argparse.Namespace) -> dict[str, float | int]:
+    """The acquire phase's ``closed_loop`` settings given on the command line."""
+    out: dict[str, float | int] = {}
+    for flag, key, least in (("loop_tolerance_arcsec", "tolerance_arcsec", 0.0),
+                             ("loop_max_moves", "max_moves", 0),
+                             ("loop_smr_samples", "smr_samples", 1)):
+        value = getattr(args, flag)
+        if value is None:
+            continue
+        if not value >= least or (key == "tolerance_arcsec" and value == 0):
+            from drivers.errors import ConfigurationError
+
+            raise ConfigurationError(f"must be {'> 0' if least == 0.0 else f'>= {least}'}",
+                                     field="--" + flag.replace("_", "-"), value=value)
+        out[key] = value
+    return out
 
 
 def _compensation(args: argparse.Namespace) -> int:
@@ -78,7 +103,7 @@ def _compensation(args: argparse.Namespace) -> int:
     try:
         result = vc.compensation(profiles, methods=args.method or list(vc.METHODS),
                                  densities=counts, fine=args.fine_control or ["table"],
-                                 seed=args.seed)
+                                 seed=args.seed, closed_loop=_loop_settings(args))
     except (ValueError, RuntimeError) as exc:
         raise ConfigurationError(f"validate compensation: {exc}", field="validate") from None
     if args.json:
@@ -87,12 +112,15 @@ def _compensation(args: argparse.Namespace) -> int:
     print("True orientation error of S3 at the acquisition points (Table 2's statistic, RMS over "
           "components and fields)")
     print(f"{'config':<14} {'method':<8} {'fine':<12} {'cal':>4} {'calibrated':>11} "
-          f"{'held out':>9} {'shots/field':>12} {'s/field':>8}")
+          f"{'held out':>9} {'angle<2σ':>9} {'BSDF<2σ':>8} {'shots/field':>12} {'s/field':>8}")
     for r in result["cases"]:
         print(f"{r['config']:<14} {r['method']:<8} {r['fine_control']:<12} "
               f"{r['calibration_fields']:>4} {r['calibrated_arcsec']:10.2f}\" "
-              f"{r['heldout_arcsec']:8.2f}\" {r['tracker_shots_per_field']:12.2f} "
-              f"{r['twin_s_per_field']:8.2f}")
+              f"{r['heldout_arcsec']:8.2f}\" {100 * r['heldout_angle_within_2sigma']:8.1f}% "
+              f"{100 * r['heldout_bsdf_within_2sigma']:7.1f}% "
+              f"{r['tracker_shots_per_field']:12.2f} {r['twin_s_per_field']:8.2f}")
+    print("angle<2σ, BSDF<2σ: share of held-out points whose true error lies within twice "
+          "their stated 1σ (per S0 component for the angle); a calibrated 1σ gives 95 %")
     print("paper (Table 2, after, at calibrated fields): config 1 11.8\", config 2 14.2\"")
     return 0
 

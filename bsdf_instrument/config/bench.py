@@ -357,4 +357,5 @@ def _optics(o: dict[str, Any]) -> BenchOptics:
         spot_diameter_m=float(o["spot_diameter_m"]),
         pinhole_diameter_m=o.get("pinhole_diameter_m"),
         focal_length_m=o.get("focal_length_m"),
+        source_drift_rel_per_h=float(o.get("source_drift_rel_per_h", 0.0)),
     )

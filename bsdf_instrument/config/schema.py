@@ -524,6 +524,9 @@ BENCH = Struct({
         "detected_polarisation": Field(Text(), "analyser polarisation", default="unpolarised"),
         "spot_diameter_m": Field(Num("m", 0, 10), "beam spot diameter on the sample",
                                  default=0.0),
+        "source_drift_rel_per_h": Field(Num("1/h", 0, 1), "the source's stated relative power "
+                                        "drift per hour (its stability; u(S_src) grows with "
+                                        "the time since the reference)", default=0.0),
     }, check=_check_optics, note="omega_det_sr, or pinhole_diameter_m + focal_length_m"),
         "detector and source facts (BenchOptics, ASTM E2387 metadata)"),
     "characterisation_file": Field(Text(what="path", path=True), "V_incident / "
@@ -657,7 +660,12 @@ SEQUENCE = Struct({
                            "field visiting order: motion (group fields sharing a sample pose, "
                            "sweep β, shortest tour on the bench time model) or file; points "
                            "keep their file index either way", default="motion"),
-            "reference": Field(_SAMPLES, "source reference S_src", default={"samples": 10}),
+            "reference": Field(Struct({
+                "samples": Field(Num("", 1, 100_000, integer=True), "readings", default=10),
+                "every_min": Field(Num("min", 0.01, 100_000), "renew the reference (park, "
+                                   "dark, S_src) after this much bench time; u(S_src) carries "
+                                   "the drift since it", default=30.0),
+            }), "source reference S_src", default={"samples": 10, "every_min": 30.0}),
             "dark": Field(_SAMPLES, "dark reading", default={"samples": 10}),
         }, check=_check_fields_or_grid),
     }, "phase"), 1), "the phases, run in order", True),

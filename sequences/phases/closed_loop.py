@@ -20,7 +20,8 @@ came out small, and that measurement carries the tracker's noise. With the measu
 m, the measurement's 1σ σ_n (the S3 fit covariance) and the expected scatter of the true error
 σ_t per component (the calibration's after-compensation RMS), the Gaussian posterior of the true
 error is m·σ_t²/(σ_t²+σ_n²) with variance σ_t²σ_n²/(σ_t²+σ_n²) per component; the point's
-control error is the RMS of that posterior's magnitude, √(Σ shrunk² + 3·variance), not |m|.
+control error is that posterior's RMS per component, √(Σ shrunk²/3 + variance) — per S0
+component like every other method's control error (Table 2's statistic) — not |m|.
 """
 
 from __future__ import annotations
@@ -68,7 +69,8 @@ class LoopSettings:
 @dataclass(frozen=True)
 class LoopResult:
     """The kept try: measured error (S0 axes, rad), its 1σ per component, the tries (S3
-    measurements) and corrective moves made, and the posterior RMS of the true error."""
+    measurements) and corrective moves made, and the posterior RMS of the true error per
+    component (rad)."""
 
     measured_s0: Arr
     sigma_rad: float
@@ -79,12 +81,13 @@ class LoopResult:
 
 
 def posterior_rms(measured: Arr, sigma_n: float, sigma_t: float) -> float:
-    """RMS magnitude of the true error given the measured components (see module docstring)."""
+    """RMS per component of the true error given the measured components (see the module
+    docstring)."""
     vt, vn = sigma_t * sigma_t, sigma_n * sigma_n
     if vt + vn <= 0:
-        return float(np.linalg.norm(measured))
+        return float(np.linalg.norm(measured)) / math.sqrt(3)
     shrink = vt / (vt + vn)
-    return float(math.sqrt(float(np.sum((shrink * measured) ** 2)) + 3 * vt * vn / (vt + vn)))
+    return float(math.sqrt(float(np.sum((shrink * measured) ** 2)) / 3 + vt * vn / (vt + vn)))
 
 
 def settle(ctx: RunContext, plan: FieldPlan, i: int, settings: LoopSettings,

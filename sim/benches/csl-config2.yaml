@@ -43,6 +43,8 @@ optics:
   wavelength_m: 633.0e-9
   bandwidth_m: 1.0e-9
   spot_diameter_m: 0.05
+  # the source's stated stability (a HeNe's datasheet order; the twin's source drifts so)
+  source_drift_rel_per_h: 1.0e-4
 # The arm (docs/twin.md "The arm"): a UR10e on a pedestal whose SMRs define S1; its base sits
 # at (0.8, -0.3, 0.2) m in S1, upright, the placement that keeps every pose of the shipped
 # sequences on one IK branch far from the three singularities (|sin q5| >= 0.84,

@@ -95,7 +95,7 @@ def run_case(profile: str | Path, method: str, count: int, *, fine: str = "table
             char = Characterisation.from_dict(store.load_characterisation())
             points = store.points()
             stored = store.load_calibration()
-        cal_shots = sum(len(it.get("details", [])) for it in (stored[1] if stored else []))
+        cal_tries = sum(len(it.get("details", [])) for it in (stored[1] if stored else []))
         sequence = load_sequence(folder / "sequence.yaml")
     acq = sequence.phase("acquire").fields
     cal = sequence.phase("calibrate").fields
@@ -110,8 +110,11 @@ def run_case(profile: str | Path, method: str, count: int, *, fine: str = "table
     bsdf_in = np.array([abs(by_index[int(i)].bsdf - by_index[int(i)].true_bsdf)
                         <= 2 * by_index[int(i)].bsdf_std for i in idx
                         if by_index[int(i)].true_bsdf is not None])
-    loop_shots = int((closed_loop or {}).get("smr_samples", 1))
-    shots = cal_shots + loop_shots * outcome.summary.get("closed_loop", {}).get("tries", 0)
+    # every S3 measurement shoots each holder SMR smr_samples times (calibrate: its default 1)
+    n_smr = len(bench["geometry"]["smrs"]["S3"])
+    loop_tries = outcome.summary.get("closed_loop", {}).get("tries", 0)
+    loop_samples = int((closed_loop or {}).get("smr_samples", 1))
+    shots = n_smr * (cal_tries + loop_samples * loop_tries)
     t = np.asarray(rec.times)
     return {"config": Path(str(profile)).stem, "method": method, "fine_control": fine,
             "calibration_fields": len(cal), "acquisition_fields": len(points),
@@ -122,8 +125,10 @@ def run_case(profile: str | Path, method: str, count: int, *, fine: str = "table
             if len(bsdf_in) == len(idx) else float("nan"),
             "stated_sigma_arcsec": float(np.nanmedian(sigma) / ARCSEC),
             "tracker_shots_per_field": float(shots / max(len(points), 1)),
+            "s3_measurements_per_field": float((cal_tries + loop_tries) / max(len(points), 1)),
             "twin_s_per_field": float(np.diff(t).mean()) if len(t) > 1 else float("nan"),
             "closed_loop": dict(closed_loop or {}) if fine == "closed_loop" else None,
+            "closed_loop_counts": outcome.summary.get("closed_loop"),
             "seed": seed}
 
 

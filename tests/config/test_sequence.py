@@ -40,7 +40,8 @@ def test_fixture_expands() -> None:
     np.testing.assert_allclose(np.degrees(acq.fields[:9]),
                                [[0, 0, t, 180] for t in range(0, 80, 10)] + [[30, 0, 0, 180]],
                                atol=1e-12)
-    assert acq.params["reference"] == {"samples": 10} and acq.params["dark"] == {"samples": 10}
+    assert acq.params["reference"] == {"samples": 10, "every_min": 30.0}
+    assert acq.params["dark"] == {"samples": 10}
     assert acq.params["range_a"] == "auto" and acq.params["compensation"] == "nearest"
     acq2 = s.phases[3]
     np.testing.assert_allclose(acq2.fields, np.radians([[0, 0, 30, 180], [45, 0, 20, 180]]))

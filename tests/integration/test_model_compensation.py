@@ -85,10 +85,11 @@ def test_posterior_and_average_are_what_the_docstring_says() -> None:
     from sequences.phases.closed_loop import average_correction, posterior_rms
 
     m = np.array([3e-5, -1e-5, 2e-5])
-    assert posterior_rms(m, 0.0, 1e-5) == pytest.approx(float(np.linalg.norm(m)))
+    # per S0 component, like the tables' control error: a noiseless measurement is the error
+    assert posterior_rms(m, 0.0, 1e-5) == pytest.approx(float(np.linalg.norm(m) / np.sqrt(3)))
     # noise as large as the scatter: half the measurement, plus the posterior variance
     got = posterior_rms(m, 1e-5, 1e-5)
-    assert got == pytest.approx(float(np.sqrt(np.sum((0.5 * m) ** 2) + 3 * 0.5e-10)))
+    assert got == pytest.approx(float(np.sqrt(np.sum((0.5 * m) ** 2) / 3 + 0.5e-10)))
     Ra, Rb = exp_map(np.array([1e-5, 0, 0])), exp_map(np.array([3e-5, 0, 0]))
     R, T = average_correction([(Ra, np.array([1.0, 0, 0])), (Rb, np.array([3.0, 0, 0]))])
     assert np.allclose(R, exp_map(np.array([2e-5, 0, 0])), atol=1e-12)

@@ -1,0 +1,90 @@
+"""The acquisition renews its source reference (``reference.every_min``) and carries the drift
+since it in u(S_src): on the twin, whose source drifts linearly, a run with a short interval
+measures the reference several times, each point's stated uncertainty covers the drift, and
+the rate the references measured is the twin's."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from pathlib import Path
+
+import pytest
+import yaml
+
+from bsdf_instrument.store import RunStore
+from sequences import runner
+from sequences.phases import acquire
+
+
+def _demo(tmp_path: Path, **reference: float) -> Path:
+    d = yaml.safe_load(runner.sequence_file("demo").read_text(encoding="utf-8"))
+    for ph in d["phases"]:
+        if "acquire" in ph:
+            ph["acquire"]["reference"] = {**ph["acquire"].get("reference", {}), **reference}
+    seq = tmp_path / "demo-reref.yaml"
+    seq.write_text(yaml.safe_dump(d), encoding="utf-8")
+    return seq
+
+
+def test_the_reference_is_renewed_and_the_drift_enters_the_uncertainty(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    outcome = runner.execute(runner.prepare_new(_demo(tmp_path, every_min=0.1), "csl-config1",
+                                                out, seed=2), console=io.StringIO())
+    events = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
+    refs = [e for e in events if e["event"] == "reference"]
+    drifts = [e for e in events if e["event"] == "source_drift"]
+    assert len(refs) >= 3 and len(drifts) == len(refs) - 1
+    assert outcome.summary["references_renewed"]["acquire"] == len(drifts)
+    # the twin's source drifts by 1e-4 per hour; the stated rate is the bench's, 1e-4 too, and
+    # a measured one that is larger takes over
+    assert all(d["rate_rel_per_h"] >= 1e-4 for d in drifts)
+    with RunStore.open(out, read_only=True) as store:
+        pts = store.points()
+    s_src = {p.s_src for p in pts}
+    assert len(s_src) >= 2  # points divided by the reference renewed before them
+    within = [abs(p.bsdf - p.true_bsdf) <= 2 * p.bsdf_std for p in pts]
+    assert sum(within) / len(within) >= 0.9
+
+
+class _Clock:
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def monotonic(self) -> float:
+        return self.t
+
+
+class _Log:
+    def __init__(self) -> None:
+        self.events: list[tuple[str, dict]] = []
+
+    def info(self, event: str, **kw: float) -> None:
+        self.events.append((event, kw))
+
+
+def test_the_drift_term_grows_with_the_time_since_the_reference(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    clock, log = _Clock(), _Log()
+    ctx = type("Ctx", (), {"clock": clock, "log": log})()
+    readings = iter([1.0, 1.0 + 2e-4])  # S_src rises by 2e-4 over the hour between references
+
+    def fake_reference(ctx: object, phase: object) -> dict[str, float]:
+        return {"s_src": next(readings), "s_src_std": 1e-6, "at": clock.t}
+
+    monkeypatch.setattr(acquire, "reference_and_dark", fake_reference)
+    src = acquire.SourceReference(ctx, None, every_s=3600.0, stated_rel_per_h=1e-4)
+    src.measure()
+    assert src.s_src_std() == pytest.approx(1e-6)
+    clock.t = 1800.0
+    assert not src.due()
+    assert src.s_src_std() == pytest.approx(math.hypot(1e-6, 1e-4 * 0.5 / math.sqrt(3)))
+    clock.t = 3600.0
+    assert src.due()
+    src.measure()
+    assert src.rate * 3600 == pytest.approx(2e-4 / (1 + 2e-4))  # measured exceeds stated
+    assert log.events[-1][0] == "source_drift" and src.renewals == 1
+    clock.t = 3600.0 + 900.0
+    assert src.s_src_std() == pytest.approx(
+        math.hypot(1e-6, (1 + 2e-4) * src.rate * 900 / math.sqrt(3)))
