@@ -4,7 +4,7 @@ Layout of a run folder (see docs/files.md)::
 
     bench.yaml, sequence.yaml   the files as used (verbatim); bench.resolved.json = merged bench
     metadata.json               ASTM E2387 items, written atomically (temp file + os.replace)
-    run.sqlite                  runs, characterisation, calibration, points, events, meta
+    run.sqlite                  runs, characterisation, calibration, points, steps, events, meta
     log.jsonl  plots/  exports/
     .reserve                    disk space freed to record the outcome on a full disk
 
@@ -17,7 +17,9 @@ Durability: WAL journal with ``synchronous=FULL`` and one transaction per point.
 crash; ``FULL`` fsyncs the WAL at every commit, so a point reported stored is on disk. That costs
 one fsync (~ms) per point against seconds of robot and stage motion, so we pay it.
 ``(phase, field_index)`` is UNIQUE: adding a point twice is a no-op that returns False, so a
-resumed run never duplicates a point.
+resumed run never duplicates a point. The measurements of characterise and calibrate (each SMR,
+detector angle, calibration try and verification) go into ``steps`` the same way, one transaction
+each, UNIQUE on ``(phase, kind, key)``: a resumed phase reloads them and measures only the rest.
 """
 
 from __future__ import annotations
@@ -50,9 +52,10 @@ from drivers.errors import BenchError, ConfigurationError
 if TYPE_CHECKING:
     from bsdf_instrument.config import BenchConfig, SequenceConfig
 
-SCHEMA_VERSION = 2
-#: versions :meth:`RunStore.open` reads (1: before the joint columns; migrated when writable)
-READABLE_VERSIONS = (1, 2)
+SCHEMA_VERSION = 3
+#: versions :meth:`RunStore.open` reads (1: before the joint columns, 2: before the ``steps``
+#: table; migrated when writable)
+READABLE_VERSIONS = (1, 2, 3)
 DB_NAME = "run.sqlite"
 #: meta keys: the canonical content of the bench and sequence the run was created with
 BENCH_CONTENT = "bench_content"
@@ -82,7 +85,11 @@ CREATE TABLE points (id INTEGER PRIMARY KEY, phase TEXT NOT NULL, field_index IN
     joint_4 REAL, joint_5 REAL, joint_6 REAL, UNIQUE (phase, field_index));
 CREATE TABLE events (id INTEGER PRIMARY KEY, time REAL NOT NULL, kind TEXT NOT NULL, phase TEXT,
     field INTEGER, instrument TEXT, data TEXT NOT NULL);
+CREATE TABLE steps (id INTEGER PRIMARY KEY, phase TEXT NOT NULL, kind TEXT NOT NULL,
+    key TEXT NOT NULL, saved REAL NOT NULL, data TEXT NOT NULL, UNIQUE (phase, kind, key));
 """
+#: the table each schema version added (a reader of an older store does not expect it)
+_TABLE_SINCE = {"steps": 3}
 
 
 @dataclass(frozen=True)
@@ -126,12 +133,15 @@ _N_POINT = len(_POINT_COLUMNS)
 
 def _migrate(conn: sqlite3.Connection, version: int) -> None:
     """Bring a store of an older schema ``version`` to :data:`SCHEMA_VERSION` in one
-    transaction (1 → 2: the points' joint columns, NULL for the points already stored)."""
+    transaction (1 → 2: the points' joint columns, NULL for the points already stored; 2 → 3:
+    the empty ``steps`` table of characterise's and calibrate's measurements)."""
     conn.execute("BEGIN IMMEDIATE")
     try:
         if version < 2:
             for name in JOINT_COLUMNS:
                 conn.execute(f"ALTER TABLE points ADD COLUMN {name} REAL")
+        if version < 3:
+            conn.execute(_STEPS_TABLE.replace("CREATE TABLE", "CREATE TABLE IF NOT EXISTS"))
         conn.execute("UPDATE meta SET value=? WHERE key='schema_version'", (str(SCHEMA_VERSION),))
         conn.execute("COMMIT")
     except BaseException:
@@ -515,11 +525,13 @@ def make_reserve(run_dir: Path) -> bool:
 
 
 TABLES = tuple(re.findall(r"CREATE TABLE (\w+)", _SCHEMA))
+_STEPS_TABLE = next(stmt for stmt in _SCHEMA.split(";") if "CREATE TABLE steps" in stmt)
 
 
-def _missing_tables(have: set[str]) -> list[str]:
-    """The tables of :data:`_SCHEMA` missing from ``have`` (someone dropped one)."""
-    return [t for t in TABLES if t not in have]
+def _missing_tables(have: set[str], version: int = SCHEMA_VERSION) -> list[str]:
+    """The tables of :data:`_SCHEMA` a store of schema ``version`` has and ``have`` lacks
+    (someone dropped one)."""
+    return [t for t in TABLES if t not in have and _TABLE_SINCE.get(t, 1) <= version]
 
 
 class RunStore:
@@ -697,7 +709,7 @@ class RunStore:
                 f"{SCHEMA_VERSION}", file=str(db), field="meta.schema_version", value=version,
                 hint="use a newer bsdf-instrument" if newer else
                 "use the bsdf-instrument version that wrote it, or export it there")
-        missing = _missing_tables(tables)
+        missing = _missing_tables(tables, int(version))  # type: ignore[arg-type]
         if missing:
             conn.close()
             raise ConfigurationError(
@@ -940,6 +952,29 @@ class RunStore:
         if row is None:
             return None
         return hashlib.sha256(f"{row[0]}\n{row[1]}".encode()).hexdigest()
+
+    # --- steps of characterise and calibrate -------------------------------------------------
+    def add_step(self, phase: str, kind: str, key: str, data: dict[str, Any]) -> bool:
+        """Store one measurement of a phase other than acquire as it is made (an SMR, a
+        detector angle, a calibration try or verification), in its own transaction, fsynced
+        like a point. False when (phase, kind, key) is stored already (the first stands)."""
+        with self._tx() as c:
+            return c.execute("INSERT OR IGNORE INTO steps (phase, kind, key, saved, data) "
+                             "VALUES (?, ?, ?, ?, ?)",
+                             (phase, kind, key, self._clock(), dumps(data))).rowcount == 1
+
+    def steps(self, phase: str, kind: str | None = None) -> dict[tuple[str, str], Any]:
+        """The stored steps of ``phase`` (of one ``kind`` with it) in the order they were made:
+        ``{(kind, key): data}`` (numpy arrays restored); empty for a store older than the
+        table (read-only)."""
+        if self.schema_version < _TABLE_SINCE["steps"]:
+            return {}
+        q, args = "SELECT kind, key, data FROM steps WHERE phase=?", (phase,)
+        if kind is not None:
+            q, args = q + " AND kind=?", (phase, kind)
+        with self._lock:
+            rows = self._conn.execute(q + " ORDER BY id", args).fetchall()
+        return {(str(k), str(key)): loads(d) for k, key, d in rows}
 
     # --- points ----------------------------------------------------------------------------
     def add_point(self, point: PointRecord) -> bool:

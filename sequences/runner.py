@@ -459,12 +459,28 @@ def prepare_resume(
     seq = Sequencer(bench, sequence, store, instruments, clock, twin,
                     progress_stream=progress_stream, hold_for_operator=hold_for_operator,
                     resume_after=paused_for(store))
-    done = {}
-    for spec in sequence.phases:
-        if spec.kind == "acquire":
-            done[spec.label] = len(store.done_indices(spec.label, spec.fields))
     return PreparedRun(run_dir, store, seq, bench, sequence, metadata, resumed=True,
-                       done_before=done, lock=lock)
+                       done_before=done_before(store, sequence), lock=lock)
+
+
+def done_before(store: Any, sequence: Any) -> dict[str, int]:
+    """What a resume finds stored, per phase key: acquire's points; calibrate's verified fields
+    (all of them once its table is stored); characterise's stored SMR and detector
+    measurements. Phases with nothing stored are left out."""
+    from sequences.machine import phase_refs
+
+    done: dict[str, int] = {}
+    for ref in phase_refs(sequence):
+        if ref.kind == "acquire":
+            n = len(store.done_indices(ref.key, ref.fields))
+        elif ref.kind == "calibrate":
+            n = (len(ref.fields) if store.load_calibration() is not None and ref.fields is not None
+                 else len(store.steps(ref.key, "verify")))
+        else:
+            n = len(store.steps(ref.key))
+        if n:
+            done[ref.key] = n
+    return done
 
 
 def _verified_files(run_dir: Path, metadata: Mapping[str, Any], store: Any) -> tuple[Any, Any]:

@@ -137,13 +137,16 @@ def _injector(rates: Mapping[str, float], seed: int) -> FaultInjector:
 
 
 def run_child(run_dir: Path, sequence: str, bench: str | None, seed: int,
-              rates: Mapping[str, float], kill_at: int, mode: str, *, resume: bool = False
-              ) -> int:
+              rates: Mapping[str, float], kill_at: int, mode: str, *, resume: bool = False,
+              kill_phase: str | None = None) -> int:
     """Start ``sequence`` (or resume ``run_dir``) in a child process that kills itself at store
-    transaction ``kill_at`` (``mode``); returns its exit status (−9 when it was killed)."""
+    transaction ``kill_at`` (``mode``; with ``kill_phase``, counting only the transactions made
+    during that phase); returns its exit status (−9 when it was killed)."""
     cmd = [sys.executable, "-m", "sequences.soak", "child", str(run_dir), sequence,
            "--seed", str(seed), "--rates", json.dumps(dict(rates)), "--kill-at", str(kill_at),
            "--mode", mode] + (["--resume"] if resume else [])
+    if kill_phase:
+        cmd += ["--kill-phase", kill_phase]
     if bench:
         cmd += ["--bench", bench]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(
@@ -155,8 +158,12 @@ def run_child(run_dir: Path, sequence: str, bench: str | None, seed: int,
     return proc.returncode
 
 
-def install_kill_hook(kill_at: int, mode: str, seed: int) -> None:
-    """Make this process SIGKILL itself at the ``kill_at``-th store transaction (test tool)."""
+def install_kill_hook(kill_at: int, mode: str, seed: int, phase: str | None = None) -> None:
+    """Make this process SIGKILL itself at the ``kill_at``-th store transaction (test tool);
+    with ``phase``, the ``kill_at``-th made while that phase runs (its key bound in the log
+    context)."""
+    import structlog
+
     from bsdf_instrument import store as store_mod
 
     count = {"n": 0}
@@ -167,6 +174,9 @@ def install_kill_hook(kill_at: int, mode: str, seed: int) -> None:
         os.kill(os.getpid(), signal.SIGKILL)
 
     def exit_hook(self: Any, exc_type: object, *rest: object) -> None:
+        if phase is not None and structlog.contextvars.get_contextvars().get("phase") != phase:
+            original(self, exc_type, *rest)
+            return
         count["n"] += 1
         if count["n"] == kill_at and exc_type is None:
             if mode == "in_transaction":
@@ -200,9 +210,10 @@ def child_main(argv: Sequence[str]) -> int:
     p.add_argument("--kill-at", type=int, default=0)
     p.add_argument("--mode", choices=KILL_MODES, default="in_transaction")
     p.add_argument("--resume", action="store_true", help="resume RUN_DIR instead")
+    p.add_argument("--kill-phase", default=None, help="count only this phase's transactions")
     a = p.parse_args(list(argv))
     if a.kill_at > 0:
-        install_kill_hook(a.kill_at, a.mode, a.seed)
+        install_kill_hook(a.kill_at, a.mode, a.seed, a.kill_phase)
     injector = _injector(json.loads(a.rates), a.seed)
     prepared = (prepare_resume(a.run_dir, injector=injector) if a.resume else
                 prepare_new(a.sequence, a.bench, a.run_dir, seed=a.seed, injector=injector))

@@ -30,9 +30,11 @@ from bsdf_instrument.planning import (
     orientation_error_s0,
     plan_fields,
 )
+from bsdf_instrument.store import FIELD_MATCH_RAD
 from bsdf_instrument.units import ARCSEC
 from drivers.errors import CalibrationError
 from sequences import logs
+from sequences.phases import steps
 from sequences.phases.calibration_source import check_bound, table_metadata, unpack_calibration
 from sequences.phases.common import measure_s3, motion_guard, move_robot, require_geometry
 from sequences.phases.context import PhaseRef, RunContext
@@ -119,12 +121,22 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
     verified: list[dict[str, Any]] = []
     r_best = np.empty((len(fields), 3, 3))
     t_best = np.empty((len(fields), 3))
-    bar = ctx.progress(f"{phase.key}", len(fields), 0)
+    done = steps.stored(ctx, phase)
+    steps.refuse_unknown(ctx, phase, done, [
+        *(("try", f"{i}/{k}") for i in range(len(fields)) for k in range(max_it + 1)),
+        *(("verify", str(i)) for i in range(len(fields)))])
+    complete = sum(("verify", str(i)) in done for i in range(len(fields)))
+    if done:
+        ctx.log.info("calibration_resumed", fields_done=complete, steps_stored=len(done),
+                     fields=len(fields))
+    bar = ctx.progress(f"{phase.key}", len(fields), complete)
     first = plan_fields(char, fields, None)  # every first try, from one plan (bit for bit)
-    guard = _verify_first_tries(ctx, first)
+    fresh = [i for i in range(len(fields)) if ("try", f"{i}/0") not in done]
+    guard = _verify_first_tries(ctx, first.take(fresh)) if fresh else None
     try:
         _calibrate_fields(ctx, phase, char, geometry, fields, tol, max_it, samples, per_field,
-                          verified, r_best, t_best, bar, first)
+                          verified, r_best, t_best, bar, first,
+                          done=done, planned={i: k for k, i in enumerate(fresh)})
     finally:
         if guard is not None:
             guard.plan = None
@@ -169,16 +181,32 @@ def _verify_first_tries(ctx: RunContext, plan: Any) -> Any:
 def _calibrate_fields(ctx: RunContext, phase: PhaseRef, char: Any, geometry: Any,
                       fields: np.ndarray, tol: float, max_it: int, samples: int,
                       per_field: list[list[dict[str, Any]]], verified: list[dict[str, Any]],
-                      r_best: np.ndarray, t_best: np.ndarray, bar: Any, first: Any) -> None:
-    """Per field: the tries until within tolerance, then the kept correction re-measured."""
+                      r_best: np.ndarray, t_best: np.ndarray, bar: Any, first: Any, *,
+                      done: steps.Steps, planned: dict[int, int]) -> None:
+    """Per field: the tries until within tolerance, then the kept correction re-measured.
+    Each try (with the correction it leads to) and each verification is stored as it is made;
+    the ones ``done`` holds are reused instead (resume), a field continuing at its next try.
+    ``planned``: field → its first try's index in the guard's verified plan."""
     for i, f in enumerate(fields):
         with logs.bound(field=i):
+            tries = _stored_tries(ctx, phase, done, i, f, tol, max_it)
+            check = done.get(("verify", str(i)))
             r_corr, t_corr = np.eye(3), np.zeros(3)
             best_err = np.inf
             rows: list[dict[str, Any]] = []
             for k in range(max_it + 1):
-                row, fit, plan = _try(ctx, char, geometry, f, i, k, r_corr, t_corr, samples,
-                                      first)
+                if k < len(tries):
+                    row, nxt = tries[k]["row"], tries[k].get("next")
+                else:
+                    if k > 0:  # a correction beyond the bound faults before the corrected move
+                        check_correction_bound(ctx, phase, i, f, r_corr, t_corr)
+                    row, fit, plan = _try(ctx, char, geometry, f, i, k, r_corr, t_corr, samples,
+                                          first, planned.get(i))
+                    nxt = None
+                    if not (float(np.linalg.norm(row["error_s0_rad"])) <= tol or k == max_it):
+                        r_next, t_next = correction_for(plan, 0, fit.frame)
+                        nxt = {"r_corr": r_next.tolist(), "t_corr": t_next.tolist()}
+                    steps.store(ctx, phase, "try", f"{i}/{k}", {"row": row, "next": nxt})
                 rows.append(row)
                 norm = float(np.linalg.norm(row["error_s0_rad"]))
                 if norm < best_err:
@@ -187,34 +215,70 @@ def _calibrate_fields(ctx: RunContext, phase: PhaseRef, char: Any, geometry: Any
                     best_row = row
                 if norm <= tol or k == max_it:
                     break
-                r_corr, t_corr = correction_for(plan, 0, fit.frame)
-                check_correction_bound(ctx, phase, i, f, r_corr, t_corr)
+                assert nxt is not None  # _stored_tries refuses a continued try without it
+                r_corr, t_corr = np.asarray(nxt["r_corr"], float), np.asarray(nxt["t_corr"], float)
             best_row["kept"] = True
             per_field.append(rows)
-            # the kept correction re-applied and measured afresh: its honest error
-            check = _try(ctx, char, geometry, f, i, len(rows), r_best[i], t_best[i], samples)[0]
-            check["verification"] = True
+            if check is None:  # the kept correction re-applied and measured afresh
+                check = _try(ctx, char, geometry, f, i, len(rows), r_best[i], t_best[i],
+                             samples)[0]
+                check["verification"] = True
+                steps.store(ctx, phase, "verify", str(i), check)
+                if check["error_arcsec"] > tol:
+                    ctx.log.warning("calibration_tolerance_not_reached",
+                                    error_arcsec=check["error_arcsec"],
+                                    selected_error_arcsec=best_err / ARCSEC,
+                                    tolerance_arcsec=tol / ARCSEC, iterations=max_it)
+                bar.advance()
             verified.append(check)
-            if check["error_arcsec"] > tol:
-                ctx.log.warning("calibration_tolerance_not_reached",
-                                error_arcsec=check["error_arcsec"],
-                                selected_error_arcsec=best_err / ARCSEC,
-                                tolerance_arcsec=tol / ARCSEC, iterations=max_it)
-            bar.advance()
+
+
+def _stored_tries(ctx: RunContext, phase: PhaseRef, done: steps.Steps, i: int, f: np.ndarray,
+                  tol: float, max_it: int) -> list[dict[str, Any]]:
+    """The stored tries of field ``i`` in order, refused (ConfigurationError naming the step)
+    unless they are what this field's loop makes: tries 0..m−1 without a gap, of this field's
+    angles, each but a last one that stopped (within ``tol`` or at ``max_it``) carrying the
+    correction it leads to; a stored verification needs a stopped loop."""
+    tries = []
+    for k in range(max_it + 1):
+        step = done.get(("try", f"{i}/{k}"))
+        if step is None:
+            break
+        tries.append(step)
+    key = f"{i}/{len(tries)}"
+    for k in range(len(tries) + 1, max_it + 1):
+        if ("try", f"{i}/{k}") in done:
+            raise steps.refuse(ctx, phase, "try", f"{i}/{k}", f"follows a missing try {key}")
+    stopped = False
+    for k, step in enumerate(tries):
+        key, row = f"{i}/{k}", step["row"]
+        if stopped:
+            raise steps.refuse(ctx, phase, "try", key, "follows a try that stopped the field")
+        if np.max(np.abs(np.asarray(row["field_rad"], float) - f)) > FIELD_MATCH_RAD:
+            raise steps.refuse(ctx, phase, "try", key,
+                               f"has the angles {np.round(np.degrees(row['field_rad']), 6)} "
+                               f"deg, field {i} is {np.round(np.degrees(f), 6)} deg")
+        stopped = float(np.linalg.norm(row["error_s0_rad"])) <= tol or k == max_it
+        if not stopped and step.get("next") is None:
+            raise steps.refuse(ctx, phase, "try", key, "lacks the correction it leads to")
+    if ("verify", str(i)) in done and not stopped:
+        raise steps.refuse(ctx, phase, "verify", str(i), "comes before the field's tries ended")
+    return tries
 
 
 def _try(ctx: RunContext, char: Any, geometry: Any, f: np.ndarray, i: int, k: int,
-         r_corr: np.ndarray, t_corr: np.ndarray, samples: int, first: Any = None
-         ) -> tuple[dict[str, Any], Any, Any]:
+         r_corr: np.ndarray, t_corr: np.ndarray, samples: int, first: Any = None,
+         planned: int | None = None) -> tuple[dict[str, Any], Any, Any]:
     """One move of field ``i`` with the correction (identity: theoretical alignment; the first
-    try takes row ``i`` of ``first``, the verified plan of all first tries), the tracker
+    try takes row ``i`` of ``first``, the plan of all first tries, and is command ``planned``
+    of the guard's verified plan), the tracker
     measurement of S3, its error on the S0 axes: (row, S3 fit, plan). An observer the
     bench attached (the twin's truth) adds its ``truth`` to the row."""
     retry = None if k == 0 else CompensationTable.single(f, r_corr, t_corr)
     plan = (first.take([i]) if k == 0 and first is not None else
             plan_fields(char, f[None], retry))
     move_robot(ctx, *plan.pose(0), correction=plan.correction(0),
-               planned=i if k == 0 and first is not None else None)
+               planned=planned if k == 0 and first is not None else None)
     fit = measure_s3(ctx, char, geometry, plan, 0, samples)
     truth = ctx.observe("s3_measured", field_index=i, iteration=k)
     err = orientation_error_s0(plan, 0, fit.frame)

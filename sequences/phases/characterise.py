@@ -8,6 +8,11 @@
    α(β) table), which is stored in the run at once.
 
 If the run already holds a characterisation (a resumed run), it is reused, not re-measured.
+Each SMR (``smr``, key ``FRAME/NAME``: its averaged coordinates and 1σ) and each detector angle
+(``detector``, key k: β_k and the detector SMR's coordinates) is stored as it is measured
+(:mod:`sequences.phases.steps`); a resumed characterisation reloads them and measures only the
+rest (the robot goes home first when anything is left, as the S3-at-home SMRs and the detector
+sweep with the sample held there need), then builds the characterisation from all of them.
 """
 
 from __future__ import annotations
@@ -16,9 +21,19 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from bsdf_instrument.planning import Characterisation, characterise
-from sequences.phases.common import measure_smrs, move_robot, move_stage, require_geometry
+from bsdf_instrument.store import FIELD_MATCH_RAD
+from sequences.phases import steps
+from sequences.phases.common import (
+    SmrMeasurement,
+    measure_smrs,
+    move_robot,
+    move_stage,
+    require_geometry,
+)
 from sequences.phases.context import PhaseRef, RunContext
 from sequences.phases.vectors import theodolite_vectors
+
+FRAMES = ("S0", "S1", "S3")
 
 
 def _summarise(ctx: RunContext, char: Characterisation) -> None:
@@ -42,24 +57,55 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
     vectors = theodolite_vectors(ctx, betas)  # may replace betas (a file gives its own)
     betas = vectors.betas
 
-    move_robot(ctx, geometry.home.rotation, geometry.home.origin)
+    done = steps.stored(ctx, phase)
+    smrs = [(frame, name) for frame in FRAMES for name in geometry.layouts[frame].names]
+    steps.refuse_unknown(ctx, phase, done, [("smr", f"{f}/{n}") for f, n in smrs]
+                         + [("detector", str(k)) for k in range(len(betas))])
+    left = (sum(("smr", f"{f}/{n}") not in done for f, n in smrs)
+            + sum(("detector", str(k)) not in done for k in range(len(betas))))
+    if done:
+        ctx.log.info("characterisation_resumed", stored=len(done), left=left)
+    if left:
+        move_robot(ctx, geometry.home.rotation, geometry.home.origin)
     frames = {}
-    for frame in ("S0", "S1", "S3"):
+    for frame in FRAMES:
         layout = geometry.layouts[frame]
-        frames[frame] = measure_smrs(ctx, layout.names, geometry.nominal_in_tracker(frame),
-                                     samples)
+        near = geometry.nominal_in_tracker(frame)
+        points, sigmas = [], []
+        for j, name in enumerate(layout.names):
+            key = f"{frame}/{name}"
+            step = done.get(("smr", key))
+            if step is None:
+                m = measure_smrs(ctx, (name,), near[j:j + 1], samples)
+                step = {"xyz": m.points[0].tolist(), "sigma_m": m.sigma_m}
+                steps.store(ctx, phase, "smr", key, step)
+            points.append(step["xyz"])
+            sigmas.append(float(step["sigma_m"]))
+        frames[frame] = SmrMeasurement(tuple(layout.names), np.asarray(points, float),
+                                       max(float(np.sqrt(np.mean(np.square(sigmas)))), 1e-9))
         ctx.log.info("frame_measured", frame=frame, smrs=len(layout.names),
                      sigma_um=1e6 * frames[frame].sigma_m)
 
-    bar = ctx.progress("characterise: detector", len(betas), 0)
+    det_done = [k for k in range(len(betas)) if ("detector", str(k)) in done]
+    bar = ctx.progress("characterise: detector", len(betas), len(det_done))
     det = np.empty((len(betas), 3))
     axis = geometry.detector_axis_s0
     for k, beta in enumerate(betas):
+        step = done.get(("detector", str(k)))
+        if step is not None:
+            if abs(float(step["beta_rad"]) - float(beta)) > FIELD_MATCH_RAD:
+                raise steps.refuse(ctx, phase, "detector", str(k),
+                                   f"was measured at β = {np.degrees(step['beta_rad']):.6g} deg, "
+                                   f"the phase's angle {k} is {np.degrees(beta):.6g} deg")
+            det[k] = step["xyz"]
+            continue
         move_stage(ctx, float(beta))
         direction = Rotation.from_rotvec(axis * beta).apply(geometry.incident_s0)
         near_s0 = geometry.detector_centre_s0 + geometry.detector_smr_radius_m * direction
         near_t = geometry.s0_in_tracker.to_parent(near_s0[None])
         det[k] = measure_smrs(ctx, (geometry.detector_smr,), near_t, samples).points[0]
+        steps.store(ctx, phase, "detector", str(k), {"beta_rad": float(beta),
+                                                     "xyz": det[k].tolist()})
         bar.advance()
     bar.close()
     move_stage(ctx, 0.0)

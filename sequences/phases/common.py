@@ -432,6 +432,7 @@ def move_robot(ctx: RunContext, rotation: Arr, translation: Arr, *,
         pose = Pose(rotation, translation)
         if guard is not None and target_joints is not None and guard.controller_ik is not False:
             _ask_controller_ik(ctx, guard, robot, pose, target_joints)
+        ctx.log.debug("robot_move", joint_move=bool(unwinding))  # the count resume tests use
         if unwinding:  # a joint turned back a whole turn: movej, at the robot's joint speeds
             assert target_joints is not None
             ctx.log.info("unwinding_joint_move",
@@ -510,6 +511,7 @@ def move_stage(ctx: RunContext, beta: float, *, planned: int | None = None) -> f
     with logs.bound(instrument="stage"):
         if guard is not None:
             guard.beta = None
+        ctx.log.debug("stage_move", beta_deg=math.degrees(beta))
         got = float(stage.move_to(float(beta), wait=True))
         if guard is not None:
             guard.beta = float(beta)

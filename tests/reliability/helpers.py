@@ -129,3 +129,72 @@ def db_points(run_dir: Path) -> tuple[int, int]:
 
 
 Check = Callable[[Path], None]
+
+
+# --- resume at field granularity: moves and measurements of a run folder ---------------------
+def log_events(run_dir: Path, event: str) -> list[dict[str, Any]]:
+    """The ``event`` records of a run's log.jsonl, in order (a torn last line skipped)."""
+    import json
+
+    out = []
+    for line in (run_dir / "log.jsonl").read_text(encoding="utf-8", errors="replace").splitlines():
+        try:
+            d = json.loads(line)
+        except ValueError:
+            continue
+        if d.get("event") == event:
+            out.append(d)
+    return out
+
+
+def robot_moves(run_dir: Path) -> int:
+    """Robot moves commanded over every process of the run: its log's ``robot_move`` records
+    (written before each command is sent)."""
+    return len(log_events(run_dir, "robot_move"))
+
+
+def db_steps(run_dir: Path) -> list[tuple[str, str, str]]:
+    """(phase, kind, key) of every row of a run's steps table, read-only."""
+    con = sqlite3.connect(f"file:{run_dir / 'run.sqlite'}?mode=ro", uri=True)
+    try:
+        return [(str(p), str(k), str(key)) for p, k, key in
+                con.execute("SELECT phase, kind, key FROM steps ORDER BY id").fetchall()]
+    finally:
+        con.close()
+
+
+def measurement_moves(run_dir: Path) -> int:
+    """Robot moves the run's stored measurements stand for, one each: calibration tries and
+    verifications, acquired points (what a run without interruption moves for them)."""
+    tries = sum(kind in ("try", "verify") for _, kind, _ in db_steps(run_dir))
+    return tries + db_points(run_dir)[0]
+
+
+def check_complete(run_dir: Path, fields: dict[str, int]) -> None:
+    """A finished run holds everything once: integrity ok, the characterisation and a
+    calibration of every calibration field (``fields``: phase key → count), every point of each
+    acquire phase, no step or point twice; every step and point the log reports stored is in
+    the store and was reported once (so it was measured once)."""
+    from collections import Counter
+
+    from bsdf_instrument.store import RunStore
+
+    rows, distinct = db_points(run_dir)
+    steps = db_steps(run_dir)
+    assert rows == distinct and len(steps) == len(set(steps))
+    with RunStore.open(run_dir, read_only=True) as store:
+        assert store.integrity_check() == ["ok"] and store.status == "finished"
+        assert store.load_characterisation() is not None
+        table, _ = store.load_calibration()  # type: ignore[misc]
+        stored_points = {(p.phase, p.field_index) for p in store.points(phase=None)}
+    calibrated = {k: n for k, n in fields.items() if k.startswith("calibrate")}
+    assert len(table["fields"]) == sum(calibrated.values())
+    assert {(p, key) for p, kind, key in steps if kind == "verify"} == {
+        (k, str(i)) for k, n in calibrated.items() for i in range(n)}
+    assert stored_points == {(k, i) for k, n in fields.items() if k.startswith("acquire")
+                             for i in range(n)}
+    logged = Counter((d["phase"], d["kind"], d["key"])
+                     for d in log_events(run_dir, "step_stored"))
+    assert set(logged) <= set(steps) and all(n == 1 for n in logged.values()), logged
+    points = Counter((d["phase"], d["field"]) for d in log_events(run_dir, "point_stored"))
+    assert set(points) <= stored_points and all(n == 1 for n in points.values())

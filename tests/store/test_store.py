@@ -191,3 +191,34 @@ def test_points_carry_the_arms_joints_and_a_version_1_store_is_migrated(store: R
     assert rw.schema_version == SCHEMA_VERSION
     assert rw.add_point(point(2, joints=q)) and rw.points()[2].joints == q
     rw.close()
+
+
+def test_steps_stored_once_in_order_and_a_version_2_store_is_migrated(store: RunStore) -> None:
+    """Schema 3 keeps characterise's and calibrate's measurements one by one (``steps``,
+    UNIQUE per phase, kind and key); a version-2 store (no such table) reads as having none
+    and is migrated in place when opened writable."""
+    from bsdf_instrument.store import DB_NAME
+
+    assert store.add_step("calibrate", "try", "3/0", {"row": {"error_s0_rad": [1e-5, 0, 0]}})
+    assert store.add_step("calibrate", "verify", "3", {"e": np.arange(3.0)})
+    assert not store.add_step("calibrate", "try", "3/0", {"row": "another"})  # the first stands
+    assert store.add_step("characterise", "smr", "S0/a", {"xyz": [1.0, 2.0, 3.0]})
+    got = store.steps("calibrate")
+    assert list(got) == [("try", "3/0"), ("verify", "3")]
+    assert got[("try", "3/0")] == {"row": {"error_s0_rad": [1e-5, 0, 0]}}
+    assert np.array_equal(got[("verify", "3")]["e"], np.arange(3.0))
+    assert list(store.steps("calibrate", "verify")) == [("verify", "3")]
+    assert store.steps("acquire") == {}
+    run = store.run_dir
+    store.close()
+    with sqlite3.connect(run / DB_NAME) as c:  # what version 2 wrote: no steps table
+        c.execute("DROP TABLE steps")
+        c.execute("UPDATE meta SET value='2' WHERE key='schema_version'")
+    c.close()
+    ro = RunStore.open(run, read_only=True)
+    assert ro.schema_version == 2 and ro.steps("calibrate") == {}
+    ro.close()
+    rw = RunStore.open(run)
+    assert rw.schema_version == SCHEMA_VERSION == 3 and rw.steps("calibrate") == {}
+    assert rw.add_step("calibrate", "try", "0/0", {"row": {}})
+    rw.close()
