@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sqlite3
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -198,3 +199,37 @@ def check_complete(run_dir: Path, fields: dict[str, int]) -> None:
     assert set(logged) <= set(steps) and all(n == 1 for n in logged.values()), logged
     points = Counter((d["phase"], d["field"]) for d in log_events(run_dir, "point_stored"))
     assert set(points) <= stored_points and all(n == 1 for n in points.values())
+
+
+class SimulatedKill(BaseException):
+    """Not an Exception: the sequencer does not catch it, so nothing runs after it (no safing,
+    no status, the store left open), as when the process is killed."""
+
+
+def transaction_hook(mp: Any, *, count: Counter[str] | None = None, phase: str = "",
+                     nth: int = 0, after_commit: bool = False) -> None:
+    """Through the pytest MonkeyPatch ``mp``: count the store transactions of each phase (its
+    key bound in the log context) into ``count``, or die (:class:`SimulatedKill`) at the
+    ``nth`` of ``phase``, rolled back or just after its COMMIT."""
+    import structlog
+
+    from bsdf_instrument import store as store_mod
+
+    original = store_mod._Transaction.__exit__
+    seen = {"n": 0}
+
+    def exit_hook(self: Any, exc_type: Any, exc: Any, tb: Any) -> None:
+        now = structlog.contextvars.get_contextvars().get("phase")
+        if exc_type is None and count is not None and now is not None:
+            count[now] += 1
+        if exc_type is None and now == phase and nth:
+            seen["n"] += 1
+            if seen["n"] == nth:
+                if after_commit:
+                    original(self, None, None, None)
+                else:  # the transaction dies with the process: rolled back
+                    original(self, SimulatedKill, SimulatedKill(), None)
+                raise SimulatedKill(f"{phase} transaction {nth}")
+        original(self, exc_type, exc, tb)
+
+    mp.setattr(store_mod._Transaction, "__exit__", exit_hook)

@@ -14,48 +14,20 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-import structlog
 
-from bsdf_instrument import store as store_mod
 from sequences.runner import execute, prepare_new, prepare_resume
 
-from .helpers import check_complete, log_events, measurement_moves, robot_moves
+from .helpers import (
+    SimulatedKill,
+    check_complete,
+    log_events,
+    measurement_moves,
+    robot_moves,
+    transaction_hook,
+)
 
 SEED = 1
 FIELDS = {"calibrate": 6, "acquire": 16}  # the demo's
-
-
-class SimulatedKill(BaseException):
-    """Not an Exception: the sequencer does not catch it, so nothing runs after it (no safing,
-    no status, the store left open), as when the process is killed."""
-
-
-def _phase_now() -> str | None:
-    return structlog.contextvars.get_contextvars().get("phase")
-
-
-def _hook(mp: pytest.MonkeyPatch, *, count: Counter[str] | None = None, phase: str = "",
-          nth: int = 0, after_commit: bool = False) -> None:
-    """Count the store transactions of each phase into ``count``, or die at the ``nth`` of
-    ``phase`` (rolled back, or just after its COMMIT)."""
-    original = store_mod._Transaction.__exit__
-    seen = {"n": 0}
-
-    def exit_hook(self: Any, exc_type: Any, exc: Any, tb: Any) -> None:
-        now = _phase_now()
-        if exc_type is None and count is not None and now is not None:
-            count[now] += 1
-        if exc_type is None and now == phase and nth:
-            seen["n"] += 1
-            if seen["n"] == nth:
-                if after_commit:
-                    original(self, None, None, None)
-                else:  # the transaction dies with the process: rolled back
-                    original(self, SimulatedKill, SimulatedKill(), None)
-                raise SimulatedKill(f"{phase} transaction {nth}")
-        original(self, exc_type, exc, tb)
-
-    mp.setattr(store_mod._Transaction, "__exit__", exit_hook)
 
 
 def _phase_moves(run_dir: Path, event: str, phase: str) -> int:
@@ -68,7 +40,7 @@ def reference(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, An
     run_dir = tmp_path_factory.mktemp("ref") / "run"
     count: Counter[str] = Counter()
     with pytest.MonkeyPatch.context() as mp:
-        _hook(mp, count=count)
+        transaction_hook(mp, count=count)
         assert execute(prepare_new("demo", None, run_dir, seed=SEED), console=None).state \
             == "finished"
     moves = robot_moves(run_dir)
@@ -86,7 +58,7 @@ def test_interrupted_phase_resumes_at_the_next_measurement(
     nth = max(2, int(share * reference["transactions"][phase]))
     prepared = prepare_new("demo", None, run_dir, seed=SEED)
     with pytest.MonkeyPatch.context() as mp:
-        _hook(mp, phase=phase, nth=nth, after_commit=after_commit)
+        transaction_hook(mp, phase=phase, nth=nth, after_commit=after_commit)
         with pytest.raises(SimulatedKill):
             execute(prepared, console=None)
     try:
@@ -106,3 +78,43 @@ def test_interrupted_phase_resumes_at_the_next_measurement(
     # characterise moves the robot once: its stage moves show it continued at the next angle
     assert _phase_moves(run_dir, "stage_move", "characterise") \
         <= reference["characterise_stage"] + 2
+
+
+def test_stored_tries_are_reused_only_when_they_are_the_fields_loop(tmp_path: Path) -> None:
+    """An edited store (a try of other angles, a gap, a try after the loop stopped, a
+    verification before it stopped, a step the phase never makes) is refused naming the step,
+    not taken for measurements never made."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from drivers.errors import ConfigurationError
+    from sequences.phases import steps
+    from sequences.phases.calibrate import _stored_tries
+    from sequences.phases.context import PhaseRef
+
+    ctx: Any = SimpleNamespace(store=SimpleNamespace(run_dir=tmp_path))
+    phase = PhaseRef("calibrate", "calibrate", 1, {}, None)
+    f = np.radians([0.0, 0.0, 30.0, 180.0])
+    tol, big, small = 1e-4, [1e-3, 0.0, 0.0], [1e-5, 0.0, 0.0]
+    nxt = {"r_corr": np.eye(3).tolist(), "t_corr": [0.0, 0.0, 0.0]}
+
+    def tri(err: list[float], angles: Any = f, then: Any = nxt) -> dict[str, Any]:
+        return {"row": {"field_rad": list(angles), "error_s0_rad": err}, "next": then}
+
+    ok = {("try", "0/0"): tri(big), ("try", "0/1"): tri(small, then=None)}
+    assert [t["row"]["error_s0_rad"] for t in _stored_tries(ctx, phase, ok, 0, f, tol, 3)] \
+        == [big, small]
+    bad = {
+        "another field's angles": {("try", "0/0"): tri(big, angles=f + 0.1)},
+        "a gap": {("try", "0/0"): tri(big), ("try", "0/2"): tri(big)},
+        "after the loop stopped": {**ok, ("try", "0/2"): tri(big)},
+        "a verification too early": {("try", "0/0"): tri(big), ("verify", "0"): {}},
+        "no correction to go on": {("try", "0/0"): tri(big, then=None)},
+    }
+    for why, done in bad.items():
+        with pytest.raises(ConfigurationError, match=r"steps\.calibrate\.") as exc:
+            _stored_tries(ctx, phase, done, 0, f, tol, 3)
+        assert "run.sqlite" in str(exc.value), why
+    with pytest.raises(ConfigurationError, match="not a measurement this phase makes"):
+        steps.refuse_unknown(ctx, phase, {("try", "9/0"): {}}, [("try", "0/0")])
