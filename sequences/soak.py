@@ -47,8 +47,10 @@ DEFAULT_RATES: dict[str, float] = {"beam_break": 0.03, "protective_stop": 0.01,
                                    "overflow": 0.03, "drop": 0.005, "slow": 0.005,
                                    "sigkill": 0.3}
 KILL_MODES = ("in_transaction", "during_commit", "after_commit")
-#: a demo run makes 55-75 store transactions; the kill point is drawn in [2, KILL_SPAN]
-KILL_SPAN = 60
+#: a demo run makes ~90 store transactions without faults (each SMR, detector angle,
+#: calibration try and point is one; faults add events); the kill point is drawn in
+#: [2, KILL_SPAN]
+KILL_SPAN = 100
 REPO = Path(__file__).resolve().parents[1]
 
 

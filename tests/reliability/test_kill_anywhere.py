@@ -49,14 +49,14 @@ def test_killed_anywhere_then_resumed_loses_and_duplicates_nothing(tmp_path: Pat
     for k in range(KILLS):
         run_dir = tmp_path / f"run-{k}"
         mode = KILL_MODES[k % len(KILL_MODES)]
-        rc = run_child(run_dir, "demo", None, 100 + k, {}, rng.randint(2, 35), mode)
+        rc = run_child(run_dir, "demo", None, 100 + k, {}, rng.randint(2, 88), mode)
         assert rc in (0, -signal.SIGKILL)
         killed[mode] += rc == -signal.SIGKILL
         _check_run(run_dir, finished=rc == 0)
         if rc == 0 or _status(run_dir) == "finished":  # killed just after its last commit
             continue
         if k % 2:  # kill the resume too, at another instant
-            rc2 = run_child(run_dir, "demo", None, 100 + k, {}, rng.randint(2, 30),
+            rc2 = run_child(run_dir, "demo", None, 100 + k, {}, rng.randint(2, 80),
                             rng.choice(KILL_MODES), resume=True)
             assert rc2 in (0, -signal.SIGKILL)
             _check_run(run_dir, finished=rc2 == 0)

@@ -39,7 +39,7 @@ def _finished_run(run_dir: Path) -> Path:
 
 def _killed_run(run_dir: Path) -> int:
     """A demo run SIGKILLed after a few points: its latest data is in run.sqlite-wal."""
-    rc = run_child(run_dir, "demo", None, 4, {}, 26, "after_commit")
+    rc = run_child(run_dir, "demo", None, 4, {}, 6, "after_commit", kill_phase="acquire")
     assert rc == -signal.SIGKILL
     assert (run_dir / "run.sqlite-wal").exists()
     stored = db_points(run_dir)[0]

@@ -28,7 +28,7 @@ DEMO_FIELDS = 16
 
 
 def _killed_run(run_dir: Path) -> int:
-    rc = run_child(run_dir, "demo", None, 4, {}, 26, "after_commit")
+    rc = run_child(run_dir, "demo", None, 4, {}, 6, "after_commit", kill_phase="acquire")
     assert rc == -signal.SIGKILL
     assert (run_dir / "run.sqlite-wal").exists()
     stored = db_points(run_dir)[0]
