@@ -66,6 +66,9 @@ class Characterisation:
     alpha_table: AlphaTable
     circle_rms_m: float = 0.0
     frame_rms_m: dict[str, float] = field(default_factory=dict)
+    #: 1σ per axis (RMS of the three) of S0's fitted orientation: every pose planned in S0
+    #: carries it about the true S0 axes, whatever the fine control does (0: not known)
+    s0_orientation_sigma_rad: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-safe form for the run store (rad, m)."""
@@ -82,6 +85,7 @@ class Characterisation:
             "observation_s0": None if obs is None else obs.tolist(),
             "circle_rms_m": float(self.circle_rms_m),
             "frame_rms_m": {k: float(v) for k, v in self.frame_rms_m.items()},
+            "s0_orientation_sigma_rad": float(self.s0_orientation_sigma_rad),
         }
 
     @classmethod
@@ -94,7 +98,7 @@ class Characterisation:
             _frame_from(d["s0_in_tracker"]), _frame_from(d["s1_in_s0"]), _frame_from(d["tool"]),
             np.asarray(d["detector_centre_s0"], float), np.asarray(d["detector_axis_s0"], float),
             np.asarray(d["incident_s0"], float), table, float(d.get("circle_rms_m", 0.0)),
-            dict(d.get("frame_rms_m", {})),
+            dict(d.get("frame_rms_m", {})), float(d.get("s0_orientation_sigma_rad", 0.0)),
         )
 
 
@@ -133,6 +137,7 @@ def characterise(
     return Characterisation(
         s0_t, s1_s0, tool, centre_s0, axis_s0, np.asarray(table.v_incident), table,
         circle.rms_m, {"S0": s0.rms_m, "S1": s1.rms_m, "S3": s3.rms_m},
+        float(np.sqrt(np.mean(s0.orientation_sigma ** 2))),
     )
 
 

@@ -64,7 +64,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="closed loop: keep a pose measured within X\" (geodesic; default "
                         "the phase's, 8)")
     c.add_argument("--loop-max-moves", type=int, metavar="N",
-                   help="closed loop: corrective moves per field at most (default 6)")
+                   help="closed loop: corrective moves per field at most (default 15)")
     c.add_argument("--loop-smr-samples", type=int, metavar="N",
                    help="closed loop: tracker shots per SMR per S3 measurement (default 1)")
     c.add_argument("--seed", type=int, default=0, metavar="S", help="run seed (default 0)")

@@ -652,7 +652,7 @@ SEQUENCE = Struct({
                 "tolerance_arcsec": Field(Num("arcsec", 0.1, 3600), "stop below this "
                                           "measured orientation error (geodesic)", default=8.0),
                 "max_moves": Field(Num("", 0, 20, integer=True), "corrective moves per field "
-                                   "at most", default=6),
+                                   "at most", default=15),
                 "smr_samples": Field(Num("", 1, 100, integer=True), "shots per SMR per S3 "
                                      "measurement", default=1),
             }), "closed-loop fine control (fine_control: closed_loop)"),

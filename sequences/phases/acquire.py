@@ -404,8 +404,13 @@ def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
     """Per field in visiting order: move (command k of the guard's verified plan), with
     ``loop`` measure S3 and correct until within its tolerance (the point's control error is
     then the loop's posterior estimate, per component scatter ``sigma_t``), read, BSDF and its
-    1σ, store, log. The source reference is renewed between points when it is due."""
+    1σ, store, log. The source reference is renewed between points when it is due. The stored
+    orientation error is about the true S0 axes: the control error and S0's own fit σ (the
+    BSDF's angle term has the latter in the characterisation error already)."""
     from bsdf_instrument.store import PointRecord
+
+    char = ctx.characterisation
+    s0_sigma = 0.0 if char is None else float(char.s0_orientation_sigma_rad)
 
     for k, i in enumerate(visit.tolist()):
         th_i, ph_i, th_s, ph_s = angles[i]
@@ -442,7 +447,8 @@ def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
                 phi_s=ph_s, beta=float(beta), s_scat=float(s_scat),
                 s_scat_std=float(s_scat_std), s_src=float(ref["s_src"]),
                 s_dark=float(ref["s_dark"]), bsdf=float(value), bsdf_std=float(std),
-                orientation_error=control_i, true_bsdf=true, time=float(t), joints=joints,
+                orientation_error=math.hypot(control_i, s0_sigma), true_bsdf=true,
+                time=float(t), joints=joints,
             )
             if not ctx.store.add_point(rec):
                 # (phase, field) was stored already: by another process on this run folder, which

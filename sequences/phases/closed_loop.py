@@ -47,7 +47,7 @@ from sequences.phases.context import RunContext
 
 Arr = NDArray[np.float64]
 DEFAULT_TOLERANCE_ARCSEC = 8.0
-DEFAULT_MAX_MOVES = 6
+DEFAULT_MAX_MOVES = 15
 
 
 @dataclass(frozen=True)
