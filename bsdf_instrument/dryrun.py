@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -149,27 +149,60 @@ class DryRunReport:
         }
 
 
+#: how far inside the nominal characterisation's α range a field must lie: the measured α(β)
+#: of the as-built bench differs from the nominal by a little, and the planner refuses an α
+#: outside the measured table (one definition for ``sequence check``, ``--dry-run`` and ``run``)
+ALPHA_MARGIN_DEG = 0.1
+
+
+def alpha_bounds(char: Characterisation, *, nominal: bool) -> tuple[float, float]:
+    """The α range (rad) a field must lie in to be planned: the characterisation's α(β) range,
+    shrunk by :data:`ALPHA_MARGIN_DEG` at both ends when the characterisation is nominal."""
+    table = char.alpha_table
+    margin = math.radians(ALPHA_MARGIN_DEG) if nominal else 0.0
+    return float(table.alpha.min()) + margin, float(table.alpha.max()) - margin
+
+
+def _alpha_text(alpha: float, lo: float, hi: float, nominal: bool) -> str:
+    """Why α (rad) cannot be planned, and what to change, for the side it falls on."""
+    rng = f"{math.degrees(lo):.4g}..{math.degrees(hi):.4g} deg"
+    whence = (f"the characterisation angles less {ALPHA_MARGIN_DEG:g} deg" if nominal
+              else "the measured characterisation")
+    head = f"α = {math.degrees(alpha):.4g} deg is outside the reachable {rng} ({whence})"
+    if alpha < lo:
+        return (f"{head}: incidence and scatter directions this close put the detector in the "
+                "beam; drop the field")
+    return (f"{head}: the detector cannot turn that far; drop the field or characterise to a "
+            "larger β (`betas_deg`)")
+
+
 def planned_commands(char: Characterisation, name: str, fields: Arr,
-                     compensation: CompensationTable | None = None
+                     compensation: CompensationTable | None = None, *, nominal: bool = True,
+                     steps: Sequence[str] | None = None
                      ) -> tuple[Commands | None, list[Violation]]:
-    """Plan a phase's fields; fields that cannot be planned become violations."""
+    """Plan a phase's fields; fields that cannot be planned (not finite, α outside
+    :func:`alpha_bounds`) become violations. ``steps``: each field's name in the messages
+    (default ``<name> field <i>``)."""
     f = np.asarray(fields, float).reshape(-1, 4)
+    labels = [f"{name} field {i}" for i in range(len(f))] if steps is None else list(steps)
+
+    def step(i: int) -> str:
+        return labels[i]
+
     bad: list[Violation] = []
     finite = np.all(np.isfinite(f), axis=1)
     for i in np.flatnonzero(~finite):
-        bad.append(Violation("non_finite", f"{name} field {i}: the field angles are not finite",
+        bad.append(Violation("non_finite", f"{step(i)}: the field angles are not finite",
                              math.nan, math.nan, "rad", int(i), None, name))
     alpha = np.where(finite, field_alpha(*np.where(finite[:, None], f, 0.0).T), np.nan)
-    table = char.alpha_table
-    lo, hi = float(table.alpha.min()), float(table.alpha.max())
+    lo, hi = alpha_bounds(char, nominal=nominal)
     inside = finite & (alpha >= lo) & (alpha <= hi)
     for i in np.flatnonzero(finite & ~inside):
         deg = tuple(round(math.degrees(a), 4) for a in f[i])
         bad.append(Violation(
             "alpha_range",
-            f"{name} field {i} (θi, φi, θs, φs) = ({deg[0]:g}, {deg[1]:g}, {deg[2]:g}, "
-            f"{deg[3]:g}) deg: α = {math.degrees(alpha[i]):.4g} deg is outside the characterised "
-            f"range [{math.degrees(lo):.4g}, {math.degrees(hi):.4g}] deg; the planner refuses it",
+            f"{step(i)} (θi, φi, θs, φs) = ({deg[0]:g}, {deg[1]:g}, {deg[2]:g}, "
+            f"{deg[3]:g}) deg: {_alpha_text(float(alpha[i]), lo, hi, nominal)}",
             math.degrees(alpha[i]), math.degrees(hi if alpha[i] > hi else lo), "deg", int(i), deg,
             name))
     idx = np.flatnonzero(inside)
@@ -181,14 +214,18 @@ def planned_commands(char: Characterisation, name: str, fields: Arr,
         bad.append(Violation("alpha_range", f"{name}: the planner refused the phase: {exc}",
                              math.nan, math.nan, "", None, None, name))
         return None, bad
-    return Commands.from_plan(plan, index=idx, phase=name), bad
+    cmds = Commands.from_plan(plan, index=idx, phase=name)
+    if steps is not None:
+        cmds = replace(cmds, steps=tuple(steps[i] for i in idx))
+    return cmds, bad
 
 
 def held_commands(char: Characterisation, flange: Frame, betas: ArrayLike, name: str, *,
-                  home_turns: bool = False) -> Commands:
+                  home_turns: bool = False, steps: Sequence[str] | None = None) -> Commands:
     """The robot holding ``flange`` (S2 in S1) while the stage visits ``betas`` (rad);
     ``home_turns``: after the first β the robot takes the home joints' turns at the same pose
-    (the park: a joint move there when a joint is wound, see joint_path_checks)."""
+    (the park: a joint move there when a joint is wound, see joint_path_checks); ``steps``:
+    each command's name in the messages (default ``<name> step <k>``)."""
     b = np.asarray(betas, float).reshape(-1)
     k = len(b)
     s3 = char.s1_in_s0.compose(flange).compose(char.tool)
@@ -197,7 +234,7 @@ def held_commands(char: Characterisation, flange: Frame, betas: ArrayLike, name:
     ht[1:2] = home_turns
     return Commands(b, rep(flange.rotation), rep(flange.origin), rep(s3.rotation),
                     rep(s3.origin), rep(np.eye(3)), np.zeros((k, 3)), np.arange(k), None,
-                    (name,) * k, ht)
+                    (name,) * k, ht, None if steps is None else tuple(steps))
 
 
 def concat_commands(cmds: Sequence[Commands]) -> Commands:
@@ -208,9 +245,12 @@ def concat_commands(cmds: Sequence[Commands]) -> Commands:
     phase = tuple(p for c in cmds for p in (c.phase or ("",) * len(c.beta)))
     home = np.concatenate([np.zeros(len(c.beta), bool) if c.home_turns is None
                            else c.home_turns for c in cmds])
+    steps = None
+    if any(c.steps is not None for c in cmds):
+        steps = tuple(s for c in cmds for s in (c.steps or (None,) * len(c.beta)))
     return Commands(cat("beta"), cat("flange_R_s1"), cat("flange_t_s1"), cat("s3_R"),
                     cat("s3_o"), cat("r_corr"), cat("t_corr"), cat("index").astype(np.int64),
-                    fields, phase, home)
+                    fields, phase, home, steps)
 
 
 def dry_run(
@@ -250,7 +290,7 @@ def dry_run(
             continue
         f = np.asarray(fields, float).reshape(-1, 4)
         counts.append((name, len(f)))
-        cmds, bad = planned_commands(char, name, f, compensation)
+        cmds, bad = planned_commands(char, name, f, compensation, nominal=nominal)
         early += bad
         if cmds is not None:
             chunks.append(cmds)

@@ -481,6 +481,9 @@ class _Where:
     index: NDArray[np.int64] | None
     fields: Arr | None
     phase: str | Sequence[str] | None
+    #: per command, the step's name in the report (``phases[2] acquire, field 14``, ``park
+    #: pose``) instead of "<phase> field|step <index>"; None: that default
+    steps: Sequence[str | None] | None = None
 
     @classmethod
     def of(cls, n: int, index: ArrayLike | None, fields: ArrayLike | None,
@@ -493,13 +496,18 @@ class _Where:
         kw: dict[str, Any] = {}
         parts = []
         phase = self.phase if isinstance(self.phase, str) or self.phase is None else self.phase[j]
+        step = None if self.steps is None else self.steps[j]
         if phase is not None:
             kw["phase"] = phase
-            parts.append(f"{phase} ")
+            if step is None:
+                parts.append(f"{phase} ")
+        if step is not None:
+            parts.append(f"{step} ")
         if self.index is not None:
             kw["index"] = int(self.index[j])
             has_field = self.fields is None or bool(np.all(np.isfinite(self.fields[j])))
-            parts.append(f"{'field' if has_field else 'step'} {int(self.index[j])} ")
+            if step is None:
+                parts.append(f"{'field' if has_field else 'step'} {int(self.index[j])} ")
         if self.fields is not None and np.all(np.isfinite(self.fields[j])):
             deg = tuple(round(math.degrees(float(a)), 4) for a in self.fields[j])
             kw["field_deg"] = deg
@@ -895,6 +903,9 @@ class Commands:
     phase: tuple[str, ...] | None = None
     #: robot moves that take the home joints' turns (the park move: see joint_path_checks)
     home_turns: NDArray[np.bool_] | None = None
+    #: per command, the step's name in violation messages (``phases[2] acquire, field 14``,
+    #: ``phases[2] acquire, park pose``); None: "<phase> field|step <index>"
+    steps: tuple[str | None, ...] | None = None
 
     @classmethod
     def from_plan(cls, plan: FieldPlan, index: ArrayLike | None = None,
@@ -916,7 +927,7 @@ def check_commands(limits: SafetyLimits, char: Characterisation, cmds: Commands,
     an ``arm`` and ``limits.joints``, the robot moves are also followed in joint space from
     ``joints_start`` (default the arm's home joints): :func:`joint_checks`."""
     n = len(cmds.beta)
-    where = _Where(cmds.index, cmds.fields, cmds.phase)
+    where = _Where(cmds.index, cmds.fields, cmds.phase, cmds.steps)
     out: list[Violation] = []
     margins: dict[str, float] = {}
     joint_moves = None
@@ -1068,7 +1079,8 @@ def _joint_move_sweeps(limits: SafetyLimits, char: Characterisation, arm: ArmSet
     phase = where.phase
     sub = _Where(None if where.index is None else where.index[rows],
                  None if where.fields is None else where.fields[rows],
-                 phase if isinstance(phase, str) or phase is None else [phase[r] for r in rows])
+                 phase if isinstance(phase, str) or phase is None else [phase[r] for r in rows],
+                 None if where.steps is None else [where.steps[r] for r in rows])
     found = _pose_checks(limits, Rf, tf, s3_R, s3_o, sub)[0]
     b = np.repeat(np.broadcast_to(np.asarray(beta_held, float), (len(res.joints),))[k], S)
     known = np.isfinite(b)

@@ -15,6 +15,7 @@ needs (the twin's ``sim`` drivers need the twin) override it.
 
 from __future__ import annotations
 
+import difflib
 import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -67,11 +68,14 @@ class DriverContext:
 def _load(path: str, *, what: str) -> type:
     module_name, sep, attr = path.partition(":")
     if not sep or not module_name or not attr:
+        names = sorted(known_names())
+        close = difflib.get_close_matches(what, names, n=1)
         raise ConfigurationError(
             f"driver {what!r} is neither a registered name nor a 'package.module:Class' path",
             field="driver",
             value=what,
-            hint=f"known names: {', '.join(sorted(known_names()))}",
+            hint=(f"did you mean {close[0]!r}? " if close else "")
+            + f"known names: {', '.join(names)}",
         )
     try:
         module = importlib.import_module(module_name)

@@ -1,6 +1,19 @@
-"""The dry run of a sequence as THIS sequencer will move: every pose, β and limit check of the
-whole sequence, before anything is connected (``bsdf-bench run SEQUENCE --dry-run``, and the
-check :func:`sequences.runner.prepare_new` makes before a run starts).
+"""The one preflight of a sequence on a bench, before anything is connected: ``bsdf-bench
+sequence check``, ``bsdf-bench run SEQUENCE --dry-run`` and ``bsdf-bench run`` (through
+:func:`sequences.runner.prepare_new`) all call :func:`run_preflight`, so they make the same
+checks and report the same findings in the same words.
+
+Two kinds of finding (docs/sequencer.md, "Preflight"): input that cannot run on this bench
+(an instrument role missing, a driver name that is not registered, a twin parameter that does
+not exist, a characterisation file missing or bad, a radiometer range the radiometer lacks, a
+reused calibration that is missing or from another bench, a plan too large for the memory) is a
+:class:`~drivers.errors.ConfigurationError`, raised at once (exit 2, one line naming the file,
+line, field and value); planned moves that break a limit of the bench (``limits:``, and the
+reachable α range :func:`bsdf_instrument.dryrun.alpha_bounds`) are the
+:class:`~bsdf_instrument.dryrun.DryRunReport`'s violations (exit 1: ``--dry-run`` lists every
+one, ``sequence check`` and ``run`` refuse with the first and the count). Each violation names
+the step (``phases[2] acquire, field 14``, ``phases[2] acquire, park pose ...``,
+``phases[0] characterise, stage angle 3 ...``) at its line in the sequence file.
 
 The motion follows the phases (``sequences/phases``): characterise holds the robot at home while
 the stage visits the characterisation angles and returns to 0; calibrate moves only the robot
@@ -20,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from bsdf_instrument.alignment import AlphaTable
 from bsdf_instrument.compensation import CompensationTable
 from bsdf_instrument.config.yamlio import dotted, load_text
 from bsdf_instrument.dryrun import (
@@ -61,7 +75,8 @@ def _time_model(bench: Any, params: dict[str, Any]) -> BenchTimeModel:
 
 def _in_visiting_order(bench: Any, char: Characterisation, key: str, fields: np.ndarray,
                        cmds: Commands, params: dict[str, Any],
-                       table: CompensationTable | None = None) -> Commands:
+                       table: CompensationTable | None = None,
+                       steps: list[str] | None = None) -> Commands:
     """The acquire commands in the order the phase visits them (``order: motion|file``)."""
     from sequences.phases.acquire import subplan, visiting_order
 
@@ -69,11 +84,59 @@ def _in_visiting_order(bench: Any, char: Characterisation, key: str, fields: np.
                        method=str(params.get("compensation", "nearest")))
     order = visiting_order(plan, list(range(len(cmds.index))), _time_model(bench, params),
                            str(params.get("order", "motion")))
-    return Commands.from_plan(subplan(plan, order), index=cmds.index[order], phase=key)
+    index = cmds.index[order]
+    out = Commands.from_plan(subplan(plan, order), index=index, phase=key)
+    return out if steps is None else replace(out, steps=tuple(steps[i] for i in index))
 
 
-def reused_table(ref: Any) -> tuple[str, CompensationTable] | None:
-    """(run folder, table) when acquire phase ``ref`` names another run's calibration."""
+class _Lines:
+    """``file:line`` of a key path of the sequence file (its nearest key that has a line)."""
+
+    def __init__(self, sequence: Any) -> None:
+        self.file = str(getattr(sequence, "path", "<sequence>"))
+        try:
+            self.doc: Any = load_text(sequence.text, file=self.file)
+        except (ConfigurationError, AttributeError):
+            self.doc = None
+
+    def line(self, path: tuple[str | int, ...]) -> int | None:
+        return None if self.doc is None else self.doc.line_of(path)
+
+    def at(self, path: tuple[str | int, ...]) -> str:
+        line = self.line(path)
+        return self.file if line is None else f"{self.file}:{line}"
+
+
+def _phase_steps(lines: _Lines, ref: Any, n: int) -> list[str]:
+    """``file:line: phases[i] kind, field k`` for the phase's n fields: the line of the field
+    in a ``fields:`` list, else of the ``grid:`` (or ``fields: auto``) that made it."""
+    base = ("phases", ref.index, ref.kind)
+    listed = isinstance(ref.params.get("fields"), list)
+    key = "fields" if "fields" in ref.params else "grid"
+    return [f"{lines.at((*base, key, k) if listed else (*base, key))}: "
+            f"phases[{ref.index}] {ref.kind}, field {k}" for k in range(n)]
+
+
+def _held_steps(lines: _Lines, ref: Any, betas: np.ndarray, given: bool) -> list[str]:
+    """The characterise steps: the stage at each angle (the line of ``betas_deg[k]`` when the
+    phase gives them), then back to 0."""
+    base = ("phases", ref.index, ref.kind)
+    out = [f"{lines.at((*base, 'betas_deg', k) if given else base)}: phases[{ref.index}] "
+           f"characterise, stage angle {k} (β = {math.degrees(b):.4g} deg, robot at home)"
+           for k, b in enumerate(betas)]
+    return [*out, f"{lines.at(base)}: phases[{ref.index}] characterise, stage back to β = 0 "
+                  "deg (robot at home)"]
+
+
+def _park_steps(lines: _Lines, ref: Any) -> list[str]:
+    where = f"{lines.at(('phases', ref.index, ref.kind))}: phases[{ref.index}] acquire, park pose"
+    return [f"{where} (dark, β = {math.degrees(DARK_BETA_RAD):g} deg)",
+            f"{where} (source reference, β = 0 deg)"]
+
+
+def reused_table(ref: Any, sequence: Any = None) -> tuple[str, CompensationTable] | None:
+    """(run folder, table) when acquire phase ``ref`` names another run's calibration; one
+    that cannot be read is refused at the ``calibration`` line of ``sequence``."""
     from drivers.errors import CalibrationError
     from sequences.phases.calibration_source import load_run_table
 
@@ -83,12 +146,29 @@ def reused_table(ref: Any) -> tuple[str, CompensationTable] | None:
     try:
         return spec, load_run_table(Path(spec))
     except CalibrationError as exc:
-        raise ConfigurationError(exc.message, field=f"phases.{ref.key}.calibration", value=spec,
-                                 hint=exc.hint) from None
+        path = ("phases", ref.index, ref.kind, "calibration")
+        if sequence is None:
+            raise ConfigurationError(exc.message, field=dotted(path), value=spec,
+                                     hint=exc.hint) from None
+        raise _sequence_error(sequence, path, exc.message, spec, exc.hint) from None
+
+
+def characterisation_betas(bench: Any, sequence: Any,
+                           file_betas: np.ndarray | None = None) -> np.ndarray:
+    """The stage angles (rad) characterise will visit, which the α(β) table is tabulated at:
+    the characterisation file's when the bench reads one, else the phase's ``betas_deg``, else
+    the geometry's ``characterisation_betas_deg``."""
+    if file_betas is not None:
+        return np.asarray(file_betas, float)
+    for spec in sequence.phases:
+        if spec.kind == "characterise" and spec.params.get("betas_deg"):
+            return np.radians(np.asarray(spec.params["betas_deg"], float))
+    return np.asarray(bench.geometry.characterisation_betas, float)
 
 
 def sequence_commands(bench: Any, sequence: Any, char: Characterisation,
-                      file_betas: np.ndarray | None = None, notes: list[str] | None = None
+                      file_betas: np.ndarray | None = None, notes: list[str] | None = None,
+                      *, nominal: bool = True
                       ) -> tuple[list[tuple[str, int]], list[Commands], list[Violation]]:
     """(phase key, field count) per phase, the commands in motion order, early violations.
     ``file_betas``: the characterisation file's stage angles (rad), which characterise visits
@@ -102,6 +182,7 @@ def sequence_commands(bench: Any, sequence: Any, char: Characterisation,
 
     limits: SafetyLimits = getattr(bench, "safety_limits", None) or SafetyLimits()
     g = bench.geometry
+    lines = _Lines(sequence)
     counts: list[tuple[str, int]] = []
     chunks: list[Commands] = []
     early: list[Violation] = []
@@ -109,12 +190,10 @@ def sequence_commands(bench: Any, sequence: Any, char: Characterisation,
     beta = 0.0  # the stage is homed at connection
     for ref in phase_refs(sequence):
         if ref.kind == "characterise":
-            betas_deg = ref.params.get("betas_deg")
-            betas = (np.radians(np.asarray(betas_deg, float)) if betas_deg
-                     else np.asarray(g.characterisation_betas, float))
-            if file_betas is not None:
-                betas = np.asarray(file_betas, float)
-            chunks.append(held_commands(char, g.home, np.r_[betas, 0.0], ref.key))
+            betas = characterisation_betas(bench, sequence, file_betas)
+            given = file_betas is None and bool(ref.params.get("betas_deg"))
+            chunks.append(held_commands(char, g.home, np.r_[betas, 0.0], ref.key,
+                                        steps=_held_steps(lines, ref, betas, given)))
             counts.append((ref.key, 0))
             beta = 0.0
             continue
@@ -123,16 +202,21 @@ def sequence_commands(bench: Any, sequence: Any, char: Characterisation,
             continue
         fields = np.asarray(ref.fields, float).reshape(-1, 4)
         counts.append((ref.key, len(fields)))
-        reused = reused_table(ref)
+        steps = _phase_steps(lines, ref, len(fields))
+        reused = reused_table(ref, sequence)
         table = None if reused is None else reused[1]
         if reused is not None:
             rot, tr = largest_correction(reused[1])
-            early += bound_violations(reused[1], limits, ref.key)
+            where = f"{lines.at(('phases', ref.index, ref.kind, 'calibration'))}: " \
+                    f"phases[{ref.index}] acquire, calibration: "
+            early += [replace(v, message=where + v.message)
+                      for v in bound_violations(reused[1], limits, ref.key)]
             notes.append(f"{ref.key}: planned with the corrections of run {reused[0]} "
                          f"({len(reused[1])} entries, largest {rot:.4g} arcsec and "
                          f"{1e3 * tr:.4g} mm; bound {_bound_text(limits)}), as the robot gets "
                          "them")
-        cmds, bad = planned_commands(char, ref.key, fields, table)
+        cmds, bad = planned_commands(char, ref.key, fields, table, nominal=nominal,
+                                     steps=steps)
         early += bad
         if cmds is None:
             continue
@@ -140,9 +224,9 @@ def sequence_commands(bench: Any, sequence: Any, char: Characterisation,
             chunks.append(replace(cmds, beta=np.full(len(cmds.beta), beta)))
         else:
             chunks.append(held_commands(char, park_pose(bench), [DARK_BETA_RAD, 0.0], ref.key,
-                                        home_turns=True))
+                                        home_turns=True, steps=_park_steps(lines, ref)))
             cmds = _in_visiting_order(bench, char, ref.key, fields, cmds, dict(ref.params),
-                                      table)
+                                      table, steps)
             chunks.append(cmds)
             beta = float(cmds.beta[-1])
     return counts, chunks, early
@@ -212,12 +296,18 @@ def reads_characterisation_file(bench: Any) -> bool:
 
 def file_characterisation(bench: Any, sequence: Any) -> Vectors | None:
     """The bench's characterisation file, read and checked now, when a characterise phase
-    will use it (None otherwise); refused like the phase would refuse it, but before."""
+    will use it (None otherwise); refused like the phase would refuse it, but before, at the
+    line of the bench's ``characterisation_file``."""
     if not any(spec.kind == "characterise" for spec in sequence.phases):
         return None
     if not reads_characterisation_file(bench):
         return None
-    return bench_characterisation(bench)
+    try:
+        return bench_characterisation(bench)
+    except ConfigurationError as exc:
+        if exc.file == str(bench.path) and exc.line is None and hasattr(bench, "locate"):
+            raise bench.locate(exc) from None
+        raise
 
 
 def check_inputs(bench: Any, sequence: Any, *, available_bytes: int | None = None) -> None:
@@ -240,14 +330,19 @@ def preflight(bench: Any, sequence: Any, characterisation: Characterisation | No
     bench.require("geometry")
     nominal = characterisation is None
     vectors = file_characterisation(bench, sequence) if nominal else None
-    geometry = bench.geometry
-    if vectors is not None:  # α(β) is tabulated at the file's angles
-        geometry = replace(geometry, characterisation_betas=vectors.betas)
+    file_betas = None if vectors is None else vectors.betas
+    # α(β) is tabulated at the angles characterise will visit (file, phase or geometry)
+    geometry = replace(bench.geometry, characterisation_betas=characterisation_betas(
+        bench, sequence, file_betas))
     char = characterisation or nominal_characterisation(geometry)
+    if vectors is not None:  # the run's α(β) and V_incident are the file's, exactly
+        table = AlphaTable.from_vectors(vectors.betas, vectors.incident_s0,
+                                        vectors.observation_s0)
+        char = replace(char, alpha_table=table, incident_s0=np.asarray(table.v_incident))
     reused: list[str] = []
-    counts, chunks, early = sequence_commands(bench, sequence, char,
-                                              None if vectors is None else vectors.betas,
-                                              notes=reused)
+    # the α range has the as-built margin only when α(β) is the nominal one
+    counts, chunks, early = sequence_commands(bench, sequence, char, file_betas, notes=reused,
+                                              nominal=nominal and vectors is None)
     lever = float(np.linalg.norm(char.tool.origin))
     notes = ["motion as the sequencer moves: characterise at home (stage through the angles and "
              "back to 0), calibrate robot only, acquire park + dark/reference then per field in "
@@ -271,3 +366,84 @@ def preflight(bench: Any, sequence: Any, characterisation: Characterisation | No
     return check_and_report(limits, char, counts, chunks, early, nominal=nominal,
                             beta_start=0.0, notes=notes,
                             arm=getattr(bench, "arm", None))
+
+
+# --- the one engine: sequence check, run --dry-run and run -------------------------------
+#: the instrument roles each phase drives
+PHASE_ROLES = {"characterise": ("tracker", "robot", "stage"), "calibrate": ("tracker", "robot"),
+               "acquire": ("robot", "stage", "radiometer")}
+
+
+def check_roles(bench: Any, sequence: Any) -> None:
+    """Refuse a sequence whose phases need an instrument (or the geometry) the bench lacks."""
+    needed = [role for spec in sequence.phases for role in PHASE_ROLES.get(spec.kind, ())]
+    bench.require("geometry", *dict.fromkeys(needed))
+
+
+def check_drivers(bench: Any) -> None:
+    """Refuse a ``driver:`` the registry cannot resolve for its role (a typo gets "did you
+    mean"), at its line in the bench file; the class is found, nothing is built."""
+    from drivers.registry import resolve
+
+    for role, spec in bench.instruments.items():
+        try:
+            resolve(spec.driver, role)
+        except ConfigurationError as exc:
+            locate = getattr(bench, "locate", None)
+            raise (locate(exc, f"instruments.{role}.") if locate else exc) from None
+
+
+def check_twin(bench: Any) -> None:
+    """Refuse a bench whose ``twin:`` section the twin would refuse (an unknown name, a value
+    out of its range: docs/twin.md), located at its line."""
+    if bench.twin is not None:
+        from sim.twin.params import from_bench
+
+        from_bench(bench)
+
+
+def check_calibration_sources(bench: Any, sequence: Any) -> None:
+    """Refuse an acquire that names an earlier run's calibration that is missing or was made
+    on another bench configuration, at the ``calibration`` line of the sequence file. (Its
+    entries beyond this bench's ``limits.correction`` are limit violations of the report.)"""
+    from sequences.machine import phase_refs
+
+    for ref in phase_refs(sequence):
+        reused = reused_table(ref, sequence)
+        if reused is None:
+            continue
+        folder, table = reused
+        made_for = table.metadata.get("bench_config_hash")
+        if made_for != bench.config_hash:
+            raise _sequence_error(
+                sequence, ("phases", ref.index, ref.kind, "calibration"),
+                f"the calibration of run {folder} was made on another bench configuration "
+                f"(config hash {str(made_for)[:12]}…, this bench {bench.config_hash[:12]}…)",
+                folder, hint="calibrate on this bench, or use the bench file that run used")
+
+
+def run_preflight(bench: Any, sequence: Any, *, available_bytes: int | None = None
+                  ) -> DryRunReport:
+    """Every check of a sequence on a bench before anything is built or connected, the same
+    for ``sequence check``, ``run --dry-run`` and ``run``: input findings raise a
+    ConfigurationError (exit 2), in this order: instrument roles, driver names, twin
+    parameters, plan size against memory, radiometer range, characterisation file, reused
+    calibrations; then the limits over every planned move, returned as the report (its
+    violations: exit 1, :func:`refuse_violations`)."""
+    from sequences.memory import memory_refused
+
+    check_roles(bench, sequence)
+    check_drivers(bench)
+    check_twin(bench)
+    with memory_refused(sequence):  # a MemoryError despite the estimate: exit 2, with it
+        check_inputs(bench, sequence, available_bytes=available_bytes)
+        check_calibration_sources(bench, sequence)
+        return preflight(bench, sequence)
+
+
+def refuse_violations(report: DryRunReport) -> None:
+    """Raise :class:`~drivers.errors.LimitViolation` (exit 1) with the report's first
+    violation and the count, when there is any (``sequence check`` and ``run``)."""
+    from bsdf_instrument.limits import raise_if
+
+    raise_if(report.violations)

@@ -185,122 +185,6 @@ def _metadata(bench: Any, sequence: Any, seed: int, time_scale: float | None,
     }
 
 
-ALPHA_MARGIN_DEG = 0.1
-
-
-#: the instrument roles each phase drives
-PHASE_ROLES = {"characterise": ("tracker", "robot", "stage"), "calibrate": ("tracker", "robot"),
-               "acquire": ("robot", "stage", "radiometer")}
-
-
-def check_roles(bench: Any, sequence: Any) -> None:
-    """Refuse, before anything is created or moves, a sequence whose phases need an instrument
-    (or the geometry) the bench does not have."""
-    needed = [role for spec in sequence.phases for role in PHASE_ROLES.get(spec.kind, ())]
-    bench.require("geometry", *dict.fromkeys(needed))
-
-
-def check_sequence(bench: Any, sequence: Any) -> None:
-    """The checks of a sequence on a bench that need no motion plan: instruments present,
-    fields reachable, calibrations from other runs usable (``run`` and ``sequence check``;
-    ``run`` then checks the limits). :func:`sequences.preflight.check_inputs` first: memory,
-    radiometer range, characterisation file."""
-    from sequences.memory import memory_refused
-    from sequences.preflight import check_inputs
-
-    check_roles(bench, sequence)
-    check_twin(bench)
-    with memory_refused(sequence):  # a MemoryError despite the estimate: exit 2, with it
-        check_inputs(bench, sequence)
-        check_reachable(bench, sequence)
-    check_calibration_sources(bench, sequence)
-
-
-def check_twin(bench: Any) -> None:
-    """Refuse a bench whose ``twin:`` section the twin would refuse (an unknown name, a value
-    out of its range: docs/twin.md), located at its line, before anything is created."""
-    if bench.twin is not None:
-        from sim.twin.params import from_bench
-
-        from_bench(bench)
-
-
-def check_reachable(bench: Any, sequence: Any) -> None:
-    """Refuse, before anything moves, a field whose α (eq. 12) lies outside the stage angles the
-    characterisation will cover (α(β) ≈ |β|, with a small margin for the as-built offsets)."""
-    import numpy as np
-
-    from bsdf_instrument.alignment import field_alpha
-
-    if bench.geometry is None:
-        return
-    betas = np.degrees(np.abs(bench.geometry.characterisation_betas))
-    for spec in sequence.phases:
-        if spec.kind == "characterise" and spec.params.get("betas_deg"):
-            betas = np.abs(np.asarray(spec.params["betas_deg"], float))
-    lo, hi = float(betas.min()) + ALPHA_MARGIN_DEG, float(betas.max()) - ALPHA_MARGIN_DEG
-    for spec in sequence.phases:
-        if spec.fields is None:
-            continue
-        f = np.asarray(spec.fields, float)
-        alpha = np.degrees(field_alpha(f[:, 0], f[:, 1], f[:, 2], f[:, 3]))
-        bad = np.flatnonzero((alpha < lo) | (alpha > hi))
-        if bad.size:
-            i = int(bad[0])
-            label = getattr(spec, "label", spec.kind)
-            raise ConfigurationError(
-                f"field {i} [θi, φi, θs, φs] = {np.round(np.degrees(f[i]), 3).tolist()} deg has "
-                f"α = {alpha[i]:.3f} deg, outside the stage range {lo:.1f}..{hi:.1f} deg "
-                f"({bad.size} such fields)", file=str(sequence.path),
-                field=f"phases.{label}", value=np.round(np.degrees(f[i]), 3).tolist(),
-                hint="drop fields whose incidence and scatter directions are closer than the "
-                     "smallest characterisation angle (the detector would block the beam)")
-
-
-def check_calibration_sources(bench: Any, sequence: Any) -> None:
-    """Refuse, before the run starts, an acquire that names an earlier run's calibration that is
-    missing, made on another bench configuration, or holds a correction beyond this bench's
-    bound (``limits.correction``; the phase re-checks all of it with the measured
-    characterisation). Bad input: ConfigurationError naming the sequence file and the phase's
-    ``calibration``."""
-    from drivers.errors import CalibrationError, LimitViolation
-    from sequences.phases.calibration_source import check_bound, load_run_table
-
-    for spec in sequence.phases:
-        cal = str(spec.params.get("calibration", "this")) if spec.kind == "acquire" else "this"
-        if cal in ("this", "none"):
-            continue
-        field_name = f"phases.{getattr(spec, 'label', spec.kind)}.calibration"
-        folder = Path(cal)
-        try:
-            table = load_run_table(folder)
-            check_bound(table, getattr(bench, "safety_limits", None), f"run {folder}")
-        except (CalibrationError, LimitViolation) as exc:
-            raise ConfigurationError(exc.message, file=str(sequence.path), field=field_name,
-                                     value=cal, hint=exc.hint) from None
-        made_for = table.metadata.get("bench_config_hash")
-        if made_for != bench.config_hash:
-            raise ConfigurationError(
-                f"the calibration of run {folder} was made on another bench configuration "
-                f"(config hash {str(made_for)[:12]}…, this bench {bench.config_hash[:12]}…)",
-                file=str(sequence.path), field=field_name, value=cal,
-                hint="calibrate on this bench, or use the bench file that run used")
-
-
-def check_limits(bench: Any, sequence: Any) -> None:
-    """Refuse, before anything is connected, a sequence whose poses or stage angles break the
-    bench's safety limits (:func:`sequences.preflight.preflight`; ``--dry-run`` lists them)."""
-    from bsdf_instrument.limits import raise_if
-    from sequences.memory import memory_refused
-    from sequences.preflight import preflight
-
-    if bench.geometry is None:
-        return
-    with memory_refused(sequence):
-        report = preflight(bench, sequence)
-    raise_if(report.violations)
-
-
 def event_recorder(store: Any) -> Callable[..., None]:
     """Fault events into the run store and log.jsonl, with the phase and field of the moment."""
     import structlog
@@ -342,13 +226,15 @@ def prepare_new(
     waits in-process for :meth:`Sequencer.resume` instead of ending the run ``paused``."""
     from bsdf_instrument.config import load_bench, load_sequence
     from bsdf_instrument.store import RunLock, RunStore
+    from sequences.preflight import refuse_violations, run_preflight
 
     seq_path = sequence_file(sequence_path)
     # a relative `calibration:` from the file's real folder, as a resume of the copy reads it
     sequence = load_sequence(seq_path, relative_to=seq_path.resolve().parent)
     bench = load_bench(bench_file(bench_path))
-    check_sequence(bench, sequence)
-    check_limits(bench, sequence)
+    # the one preflight (sequence check and --dry-run make the same): refused before anything
+    # is built, connected or written
+    refuse_violations(run_preflight(bench, sequence))
     run_dir = Path(out) if out is not None else default_run_dir(sequence)
     if (run_dir / "run.sqlite").exists():
         raise ConfigurationError("this folder already holds a run", file=str(run_dir),

@@ -36,21 +36,18 @@ EXIT_PAUSED = 3
 
 
 def dry_run(args: argparse.Namespace) -> int:
-    """The preflight of the whole sequence: text (or JSON), exit 1 on any violation."""
+    """The preflight of the whole sequence (:func:`sequences.preflight.run_preflight`, as
+    ``run`` and ``sequence check`` make it): text (or JSON), exit 1 on any violation."""
     import json
 
     from bsdf_instrument.config import load_bench, load_sequence
-    from sequences.memory import memory_refused
-    from sequences.preflight import check_inputs, preflight
-    from sequences.runner import bench_file, check_roles, check_twin, sequence_file
+    from sequences.preflight import run_preflight
+    from sequences.runner import bench_file, sequence_file
 
+    seq_path = sequence_file(args.sequence)
+    sequence = load_sequence(seq_path, relative_to=seq_path.resolve().parent)  # as run reads it
     bench = load_bench(bench_file(args.bench))
-    sequence = load_sequence(sequence_file(args.sequence))
-    check_roles(bench, sequence)
-    check_twin(bench)
-    with memory_refused(sequence):  # a MemoryError despite the estimate: exit 2, with it
-        check_inputs(bench, sequence)  # memory, radiometer range, characterisation file: exit 2
-        report = preflight(bench, sequence)
+    report = run_preflight(bench, sequence)  # input findings: ConfigurationError, exit 2
     if args.json:
         print(json.dumps({"bench": str(bench.path), "sequence": str(sequence.path),
                           **report.to_dict()}, indent=2))

@@ -15,8 +15,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                            parser_class=type(p))
     sub.add_parser("diagram", help="the state machine as a mermaid stateDiagram")
     sub.add_parser("schema", help="every field of bench and sequence files")
-    check = sub.add_parser("check", help="validate a sequence file (and a bench file) and "
-                                         "print what it would do")
+    check = sub.add_parser("check", help="the preflight of `run` (files, instruments, drivers, "
+                                         "limits; nothing connected) and the phases")
     check.add_argument("sequence", metavar="SEQUENCE", type=user_path)
     check.add_argument("--bench", metavar="FILE", default=None, type=user_path)
 
@@ -33,11 +33,14 @@ def run(args: argparse.Namespace) -> int:
         print(schema_text(), end="")
         return 0
     from bsdf_instrument.config import load_bench, load_sequence
-    from sequences.runner import bench_file, check_sequence, sequence_file
+    from sequences.preflight import refuse_violations, run_preflight
+    from sequences.runner import bench_file, sequence_file
 
-    sequence = load_sequence(sequence_file(args.sequence))
+    seq_path = sequence_file(args.sequence)
+    sequence = load_sequence(seq_path, relative_to=seq_path.resolve().parent)  # as run reads it
     bench = load_bench(bench_file(args.bench))
-    check_sequence(bench, sequence)
+    # the preflight of `run` and `run --dry-run`: input findings exit 2, limit violations 1
+    refuse_violations(run_preflight(bench, sequence))
     print(f"sequence {sequence.name!r} on bench {bench.name!r}: ok")
     for spec in sequence.phases:
         n = "" if spec.fields is None else f", {len(spec.fields)} fields"

@@ -142,10 +142,27 @@ def _chain(path: Path, relative_to: Path | None = None) -> list[Document]:
                                      f"{getattr(exc, 'strerror', None) or exc}",
                                      hint="check the path", **where) from None
         if not found:
-            raise ConfigurationError(f"the extended bench file {str(current)!r} does not exist",
-                                     file=doc.file, line=doc.line_of(("extends",)),
-                                     field="extends", value=ext,
-                                     hint="the path is relative to this file")
+            shipped = _shipped_bench(ext)
+            if shipped is None:
+                raise ConfigurationError(
+                    f"the extended bench file {str(current)!r} does not exist",
+                    file=doc.file, line=doc.line_of(("extends",)), field="extends", value=ext,
+                    hint="the path is relative to this file; a bare name may also be a shipped "
+                         "bench (csl-config1, csl-config2, emulators)")
+            current = shipped
+
+
+def _shipped_bench(name: str) -> Path | None:
+    """The shipped bench ``name`` (``csl-config1`` or ``csl-config1.yaml``, as ``--bench``
+    takes it) when ``name`` is a bare file name and no such file is next to the bench."""
+    if Path(name).name != name:
+        return None
+    from sim.resources import packaged_bench
+
+    try:
+        return Path(packaged_bench(name))
+    except ConfigurationError:
+        return None
 
 
 def _merge(docs: list[Document]) -> tuple[Document, dict[str, Document]]:

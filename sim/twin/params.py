@@ -14,6 +14,7 @@ does not reshuffle the others.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import itertools
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
@@ -277,9 +278,11 @@ class TwinParams:
                 for sub, v in value.items():
                     flat[f"{key}.{sub}"] = v
             else:
+                close = difflib.get_close_matches(str(key), ["seed", *_GROUPS], n=1)
                 raise ConfigurationError(
                     "unknown twin parameter group", file=file, field=f"twin.{key}", value=key,
-                    hint=f"groups are seed, {', '.join(_GROUPS)}")
+                    hint=f"did you mean {close[0]!r}?" if close
+                    else f"groups are seed, {', '.join(_GROUPS)}")
         return cls().with_overrides(flat, file=file, prefix="twin.")
 
     def with_overrides(self, overrides: Mapping[str, Any], *, file: str | None = None,
@@ -300,9 +303,11 @@ class TwinParams:
                                          "docs/twin.md for the names")
             fields = {f.name: f for f in dataclasses.fields(_GROUPS[group])}
             if name not in fields:
+                close = difflib.get_close_matches(name, list(fields), n=1)
                 raise ConfigurationError(
                     f"unknown parameter of twin group {group!r}", file=file, field=where,
-                    value=raw, hint=f"known: {', '.join(fields)}")
+                    value=raw, hint=f"did you mean {close[0]!r}?" if close
+                    else f"known: {', '.join(fields)}")
             default = getattr(_GROUPS[group](), name)
             value = _coerce(type(default), raw, where, file)
             groups[group] = dataclasses.replace(groups[group], **{name: value})

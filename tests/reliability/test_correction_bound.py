@@ -72,17 +72,18 @@ def test_an_edited_reused_calibration_is_refused_before_anything_is_connected(
     report = json.loads(out)
     kinds = {v["kind"] for v in report["violations"]}
     assert kind in kinds
-    entries = {v["index"] for v in report["violations"]
-               if v["message"].startswith("calibration table")}
+    where = f"{seq}:6: phases[0] acquire, calibration: calibration table "
+    entries = {v["index"] for v in report["violations"] if v["message"].startswith(where)}
     assert entries == set(range(16))  # every entry of the 4 x 4 calibration grid
     assert any(f"corrections of run {cal}" in n for n in report["notes"])
-    # sequence check and run: one line naming the sequence file, the field and the bound
+    # sequence check and run: the same preflight, one line with its first violation, exit 1
+    first = report["violations"][0]["message"]
+    assert first.startswith(where)
     for args in (("sequence", "check", seq), ("run", seq, "--out", tmp_path / "run")):
         rc, _, err = cli(*args)
-        assert rc == 2, err
+        assert rc == 1, err
         assert len(err.strip().splitlines()) == 1
-        assert f"{seq}: phases.acquire.calibration:" in err
-        assert "beyond this bench's bound (16 of 16 entries)" in err
+        assert f"error: {first} ({len(report['violations'])} limit violations in all)" in err
     assert not (tmp_path / "run").exists()
 
 

@@ -72,6 +72,6 @@ def test_a_malformed_lent_characterisation_is_refused_in_the_preflight(
     assert rc == 2, err
     lines = err.strip().splitlines()
     assert len(lines) == 1, err
-    assert f"{seq}: phases.acquire.calibration:" in lines[0] and f"run {cal}" in lines[0]
+    assert f"{seq}:6: phases[0].acquire.calibration:" in lines[0] and f"run {cal}" in lines[0]
     assert "characterisation" in lines[0]
     assert not out.exists()

@@ -64,9 +64,12 @@ def test_dry_run_names_the_out_of_reach_and_the_keep_out_fields(crafted, cli) ->
     lines = [ln for ln in out.splitlines() if "VIOLATION" in ln]
     ws = [ln for ln in lines if "[workspace_box]" in ln]
     ko = [ln for ln in lines if "[keep_out]" in ln]
-    assert len(ws) == 1 and "acquire field 1 (θi, φi, θs, φs) = (30, 0, 80, 0) deg" in ws[0]
+    # each names the step and its line in the sequence file (docs/sequencer.md, "Preflight")
+    assert len(ws) == 1 and (f"{seq}:8: phases[1] acquire, field 1 (θi, φi, θs, φs) = "
+                             "(30, 0, 80, 0) deg") in ws[0]
     assert "x = 1.1 m > 1.05 m" in ws[0]
-    assert ko and "acquire field 2 (θi, φi, θs, φs) = (80, 0, 80, 180) deg" in ko[0]
+    assert ko and (f"{seq}:9: phases[1] acquire, field 2 (θi, φi, θs, φs) = "
+                   "(80, 0, 80, 180) deg") in ko[0]
     assert "from β = 50 to 160 deg" in ko[0]
     rc, out, _ = cli("run", seq, "--bench", bench, "--dry-run", "--json")
     report = json.loads(out)
@@ -78,7 +81,7 @@ def test_dry_run_names_the_out_of_reach_and_the_keep_out_fields(crafted, cli) ->
 
 def test_the_run_is_refused_before_anything_is_connected(crafted, tmp_path: Path) -> None:
     bench, seq = crafted
-    with pytest.raises(LimitViolation, match="acquire field 1") as err:
+    with pytest.raises(LimitViolation, match=r"phases\[1\] acquire, field 1 ") as err:
         prepare_new(seq, bench, tmp_path / "run", seed=1)
     assert "nothing was moved" in str(err.value)
     assert not (tmp_path / "run").exists()  # no run folder, no instrument built

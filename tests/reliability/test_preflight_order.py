@@ -18,7 +18,7 @@ operator: test
 phases:
   - characterise: {{}}
   - acquire:
-      grid: {{theta_i_deg: [0, 30, 60], phi_i_deg: [0], theta_s_deg: [10, 40, 70],
+      grid: {{theta_i_deg: [0, 30, 60], phi_i_deg: [0], theta_s_deg: [15, 45, 75],
              phi_s_deg: [0, 180]}}
       calibration: none
       order: {order}
