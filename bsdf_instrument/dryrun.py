@@ -167,7 +167,7 @@ def _alpha_text(alpha: float, lo: float, hi: float, nominal: bool) -> str:
     """Why α (rad) cannot be planned, and what to change, for the side it falls on."""
     rng = f"{math.degrees(lo):.4g}..{math.degrees(hi):.4g} deg"
     whence = (f"the characterisation angles less {ALPHA_MARGIN_DEG:g} deg" if nominal
-              else "the measured characterisation")
+              else "the characterised α(β)")
     head = f"α = {math.degrees(alpha):.4g} deg is outside the reachable {rng} ({whence})"
     if alpha < lo:
         return (f"{head}: incidence and scatter directions this close put the detector in the "
