@@ -14,8 +14,9 @@ edited by hand), every correction of a table is checked against the bench's corr
 (``limits.correction``) before acquire plans with it (:func:`check_bound`, LimitViolation): a
 correction the calibrate phase would have refused is a tracker or frame error, or an edited store,
 and must never reach a move. The preflight makes the same check before anything is connected
-(:func:`sequences.runner.check_calibration_sources`), and the per-move guard checks the correction
-of every commanded move again (:class:`sequences.phases.common.MotionGuard`).
+(:func:`sequences.preflight.sequence_commands`: :func:`bound_violations`), and the per-move
+guard checks the correction of every commanded move again
+(:class:`sequences.phases.common.MotionGuard`).
 
 A run without its own ``characterise`` phase adopts the table's characterisation (and stores it).
 """
