@@ -393,15 +393,6 @@ def check_drivers(bench: Any) -> None:
             raise (locate(exc, f"instruments.{role}.") if locate else exc) from None
 
 
-def check_twin(bench: Any) -> None:
-    """Refuse a bench whose ``twin:`` section the twin would refuse (an unknown name, a value
-    out of its range: docs/twin.md), located at its line."""
-    if bench.twin is not None:
-        from sim.twin.params import from_bench
-
-        from_bench(bench)
-
-
 def check_calibration_sources(bench: Any, sequence: Any) -> None:
     """Refuse an acquire that names an earlier run's calibration that is missing or was made
     on another bench configuration, at the ``calibration`` line of the sequence file. (Its
@@ -431,6 +422,7 @@ def run_preflight(bench: Any, sequence: Any, *, available_bytes: int | None = No
     calibrations; then the limits over every planned move, returned as the report (its
     violations: exit 1, :func:`refuse_violations`)."""
     from sequences.memory import memory_refused
+    from sequences.runner import check_twin  # the composition root knows the twin
 
     check_roles(bench, sequence)
     check_drivers(bench)

@@ -149,6 +149,16 @@ def _clock_and_twin(bench: Any, seed: int, time_scale: float | None) -> tuple[Cl
     return clock, twin
 
 
+def check_twin(bench: Any) -> None:
+    """Refuse a bench whose ``twin:`` section the twin would refuse (an unknown name, a value
+    out of its range: docs/twin.md), located at its line (part of
+    :func:`sequences.preflight.run_preflight`)."""
+    if bench.twin is not None:
+        from sim.twin.params import from_bench
+
+        from_bench(bench)
+
+
 # --- runs ----------------------------------------------------------------------------------
 @dataclass
 class PreparedRun:

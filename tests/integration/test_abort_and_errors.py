@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import threading
 from pathlib import Path
 
@@ -103,7 +104,7 @@ def test_an_earlier_calibration_is_reused_and_a_mismatched_one_refused(tmp_path:
     # another bench configuration: refused before anything is created
     rc, out, err = cli("run", seq, "--bench", "csl-config2", "--out", tmp_path / "other")
     assert rc == 2 and "another bench configuration" in err
-    assert f"{seq}: phases.acquire.calibration:" in err
+    assert re.search(re.escape(str(seq)) + r":\d+: phases\[0\]\.acquire\.calibration:", err), err
     assert not (tmp_path / "other").exists()
     # same bench file, but the bench itself changed (another as-built twin): stale
     seq2 = tmp_path / "stale.yaml"

@@ -8,9 +8,11 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 #: composition roots: the runner builds the twin for `sim` drivers; these CLI commands are
-#: twin/emulator tools (validate, emulate) or resolve shipped bench names (instruments)
+#: twin/emulator tools (validate, emulate) or resolve shipped bench names (instruments, and the
+#: bench loader for `extends: csl-config1`, as `--bench` takes it: sim.resources only)
 ALLOWED = {"sequences/runner.py", "bsdf_instrument/cli/cmd_validate.py",
-           "bsdf_instrument/cli/cmd_emulate.py", "bsdf_instrument/cli/cmd_instruments.py"}
+           "bsdf_instrument/cli/cmd_emulate.py", "bsdf_instrument/cli/cmd_instruments.py",
+           "bsdf_instrument/config/bench.py"}
 
 
 def sim_imports(path: Path) -> list[str]:
