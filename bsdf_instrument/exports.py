@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,9 +43,13 @@ from .store import PointRecord, RunStore, confined, open_run_file
 
 Arr = NDArray[np.float64]
 
+#: ``theta_i_deg`` … ``phi_s_deg``: the commanded field angles exactly as the sequence file gives
+#: them (``df.theta_s_deg == 15`` matches); ``beta_deg``: the stage angle as the stage reported
+#: it (achieved); ``control_error_estimated_arcsec``: the control error acquire *estimated* for
+#: the point (eq. 19's input), not a measurement
 CSV_COLUMNS = ("phase", "field_index", "theta_i_deg", "phi_i_deg", "theta_s_deg", "phi_s_deg",
                "bsdf_sr-1", "bsdf_std_sr-1", "beta_deg", "s_scat_A", "s_scat_std_A", "s_src_A",
-               "s_dark_A", "orientation_error_arcsec", "true_bsdf_sr-1", "time_s",
+               "s_dark_A", "control_error_estimated_arcsec", "true_bsdf_sr-1", "time_s",
                *(f"joint_{k}_deg" for k in range(1, 7)))
 SYMMETRIES = ("PlaneSymmetrical", "Asymmetrical")
 _ARCSEC = math.pi / 180 / 3600
@@ -78,6 +83,33 @@ def _fmt(v: float | None, scale: float = 1.0) -> str:
     return "" if v is None or not math.isfinite(v) else repr(float(v) * scale)
 
 
+def commanded_angles_deg(store: RunStore, points: list[PointRecord]
+                         ) -> dict[tuple[str, int], tuple[float, ...]]:
+    """(phase, field index) → [θi, φi, θs, φs] in degrees as the run's sequence gives them, for
+    the ``points`` whose stored angles are that field's (within the store's field match); the
+    others (no sequence recorded, a point of another field) are not in the map."""
+    from bsdf_instrument.config.sequence import commanded_fields_deg
+    from bsdf_instrument.store import FIELD_MATCH_RAD, SEQUENCE_CONTENT
+
+    raw = store.meta_value(SEQUENCE_CONTENT)
+    if raw is None:
+        return {}
+    try:
+        by_label = commanded_fields_deg(json.loads(raw))
+    except (ValueError, KeyError, TypeError, AttributeError):
+        return {}
+    out: dict[tuple[str, int], tuple[float, ...]] = {}
+    for p in points:
+        grid = by_label.get(p.phase)
+        if grid is None or not 0 <= p.field_index < len(grid):
+            continue
+        deg = grid[p.field_index]
+        stored = np.array([p.theta_i, p.phi_i, p.theta_s, p.phi_s])
+        if np.all(np.abs(np.radians(deg) - stored) <= FIELD_MATCH_RAD):
+            out[(p.phase, p.field_index)] = tuple(float(v) for v in deg)
+    return out
+
+
 def export_csv(store: RunStore, path: str | Path | None = None, *, phase: str | None = "acquire",
                within_run: bool = False) -> Path:
     """One row per point, angles in degrees (see :data:`CSV_COLUMNS`). Returns the path.
@@ -88,12 +120,16 @@ def export_csv(store: RunStore, path: str | Path | None = None, *, phase: str | 
     out, inside = _output(store, path, "points.csv" if phase is None else f"{phase}.csv",
                           within_run)
     d = 180.0 / math.pi
+    points = store.points(phase)
+    commanded = commanded_angles_deg(store, points)
     f = io.StringIO(newline="")
     w = csv.writer(f)
     w.writerow(CSV_COLUMNS)
-    for p in store.points(phase):
-        w.writerow([p.phase, p.field_index, _fmt(p.theta_i, d), _fmt(p.phi_i, d),
-                   _fmt(p.theta_s, d), _fmt(p.phi_s, d), _fmt(p.bsdf), _fmt(p.bsdf_std),
+    for p in points:
+        given = commanded.get((p.phase, p.field_index))
+        angles = ([_fmt(v) for v in given] if given is not None else
+                  [_fmt(a, d) for a in (p.theta_i, p.phi_i, p.theta_s, p.phi_s)])
+        w.writerow([p.phase, p.field_index, *angles, _fmt(p.bsdf), _fmt(p.bsdf_std),
                    _fmt(p.beta, d), _fmt(p.s_scat), _fmt(p.s_scat_std), _fmt(p.s_src),
                    _fmt(p.s_dark), _fmt(p.orientation_error, 1 / _ARCSEC),
                    _fmt(p.true_bsdf), _fmt(p.time),

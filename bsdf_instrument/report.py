@@ -2,10 +2,13 @@
 
 * ``bsdf.png``: BSDF against θs for each incidence, with 1σ error bars and the twin's true BSDF
   when the points carry it;
-* ``orientation_error.png``: the sample orientation error per calibration iteration (RMS of the
-  components on the S0 axes, arcsec) and per field before/after compensation;
+* ``orientation_error.png``: the sample orientation error per calibration iteration (per S0
+  axis, the RMS of the components about S0's axes — the console's number — and the RMS of the
+  geodesic angles, √3 × larger) and per field the geodesic angle before/after compensation;
 * ``error_map.png``: the predicted relative BSDF error over (θi, θs) for a given angle error, like
-  the paper's Fig. 5 (eq. 5, RSS, Lambertian, by default).
+  the paper's Fig. 5 (eq. 5, RSS, Lambertian, by default); the title names the statistic.
+
+The statistics and their names: :mod:`bsdf_instrument.orientation_stats`.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
+from .orientation_stats import COMPONENT_RMS, GEODESIC, GEODESIC_RMS, component_rms, geodesic_rms
 from .store import PointRecord, RunStore, confined, open_run_file
 
 ARCSEC = math.pi / 180 / 3600
@@ -80,6 +84,11 @@ def plot_orientation_error(iterations: Sequence[dict[str, Any]], path: Path) -> 
 
     Each iteration holds ``orientation_error``: (K, 3) rad on the S0 axes (or (K,) magnitudes).
     """
+    return _save(orientation_error_figure(iterations), path)
+
+
+def orientation_error_figure(iterations: Sequence[dict[str, Any]]) -> Figure:
+    """The figure of :func:`plot_orientation_error`, every series labelled with its statistic."""
     fig = Figure(figsize=(10, 4.2), layout="constrained")
     ax1, ax2 = fig.subplots(1, 2)
     errs = [_iteration_errors(it) for it in iterations]
@@ -87,12 +96,14 @@ def plot_orientation_error(iterations: Sequence[dict[str, Any]], path: Path) -> 
     if errs and errs[0].ndim == 2 and errs[0].shape[-1] == 3:
         for c, name in enumerate("XYZ"):
             rms = [math.sqrt(np.mean(e[:, c] ** 2)) / ARCSEC for e in errs]
-            ax1.plot(ks, rms, "o-", label=f"about S0 {name}")
+            ax1.plot(ks, rms, "o-", lw=0.8, ms=3, label=f"about S0 {name}")
+        ax1.plot(ks, [component_rms(e) / ARCSEC for e in errs], "kD-", label=COMPONENT_RMS.label)
+        ax1.plot(ks, [geodesic_rms(e) / ARCSEC for e in errs], "ks--", label=GEODESIC_RMS.label)
         mags = [np.linalg.norm(e, axis=1) / ARCSEC for e in errs]
     else:
         mags = [np.abs(e) / ARCSEC for e in errs]
+        ax1.plot(ks, [math.sqrt(np.mean(m**2)) for m in mags], "ks--", label=GEODESIC_RMS.label)
     if mags:
-        ax1.plot(ks, [math.sqrt(np.mean(m**2)) for m in mags], "ks--", label="magnitude")
         idx = np.arange(mags[0].size)
         ax2.bar(idx - 0.2, mags[0], 0.4, label=f"before (iteration {ks[0]})")
         ax2.bar(idx + 0.2, mags[-1], 0.4, label=f"after (iteration {ks[-1]})")
@@ -103,14 +114,14 @@ def plot_orientation_error(iterations: Sequence[dict[str, Any]], path: Path) -> 
         ax2.legend(fontsize=8)
     ax1.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax1.set_xlabel("iteration")
-    ax1.set_ylabel("RMS orientation error (arcsec)")
+    ax1.set_ylabel("orientation error (arcsec)")
     ax1.set_title("calibration: error per iteration")
     ax2.set_xlabel("calibration field")
-    ax2.set_ylabel("orientation error (arcsec)")
+    ax2.set_ylabel(f"{GEODESIC.label} (arcsec)")
     ax2.set_title("before / after compensation")
     for ax in (ax1, ax2):
         ax.grid(True, alpha=0.3)
-    return _save(fig, path)
+    return fig
 
 
 def _lambertian(theta_i: np.ndarray, theta_s: np.ndarray, d_i: float, d_s: float) -> np.ndarray:
@@ -146,20 +157,27 @@ def plot_error_map(path: Path, angle_error_rad: float, rel_error: RelError | Non
     fig.colorbar(cs, ax=ax, label="relative BSDF error (%)", format="%.2g")
     ax.set_xlabel("θs (deg)")
     ax.set_ylabel("θi (deg)")
-    ax.set_title(title or f"predicted BSDF error for {angle_error_rad / ARCSEC:.0f}\" on θi and θs")
+    ax.set_title(title or f"predicted BSDF error for {angle_error_rad / ARCSEC:.0f}\" on θi and θs",
+                 fontsize=10)
     return _save(fig, path)
 
 
 def _angle_error(store: RunStore, calibration: Any) -> tuple[float | None, str]:
-    """The angle error for the map: calibration's final RMS, else the points', else metadata."""
+    """The angle error for the map, and what it is: the final calibration iteration's
+    :data:`COMPONENT_RMS` (the console's "after compensation", acquire's control error), else
+    the RMS of the acquired points' estimated control errors, else metadata."""
     if calibration is not None and calibration[1]:
         e = _iteration_errors(calibration[1][-1])
-        mag = np.linalg.norm(e, axis=1) if e.ndim == 2 else np.abs(e)
-        if mag.size:
-            return float(np.sqrt(np.mean(mag**2))), "final calibration iteration (RMS)"
+        if e.ndim == 2 and e.size:
+            return component_rms(e), f"{COMPONENT_RMS.label}, final calibration iteration"
+        if e.size:
+            # (K,) magnitudes: the geodesic angles themselves
+            return (float(np.sqrt(np.mean(e**2))),
+                    f"{GEODESIC_RMS.label}, final calibration iteration")
     errs = [p.orientation_error for p in store.points(None) if p.orientation_error is not None]
     if errs:
-        return float(np.sqrt(np.mean(np.square(errs)))), "acquired points (RMS)"
+        return (float(np.sqrt(np.mean(np.square(errs)))),
+                "RMS of the acquired points' estimated control errors")
     a = store.metadata.get("angle_error_arcsec")
     if isinstance(a, int | float) and a > 0:
         return float(a) * ARCSEC, "metadata angle_error_arcsec"
@@ -187,7 +205,7 @@ def write_report(run_dir: str | Path, rel_error: RelError | None = None, *,
         if err is not None and err > 0:
             out.append(plot_error_map(
                 plots / "error_map.png", err, rel_error,
-                title=f"predicted BSDF error, {err / ARCSEC:.1f}\" ({source})"))
+                title=f"predicted BSDF error for {err / ARCSEC:.1f}\" on θi and θs\n({source})"))
         if store.writable:
             store.record_event("report_written", files=[str(p) for p in out])
         return out

@@ -1,13 +1,16 @@
 """The closing summary a person reads at the end of ``run`` / ``resume``, and the exit code.
 
 The numbers come from the phases (``RunContext.summary``): orientation error before and after
-compensation (RMS over S0 components and calibration fields, the paper's Table 2 statistic),
+compensation (:data:`~bsdf_instrument.orientation_stats.COMPONENT_RMS`, the paper's Table 2
+statistic, and :data:`~bsdf_instrument.orientation_stats.GEODESIC_RMS`, each named),
 points measured against points planned, and on the twin the measured BSDF against the true one.
 """
 
 from __future__ import annotations
 
 from typing import Any
+
+from bsdf_instrument.orientation_stats import COMPONENT_RMS, GEODESIC_RMS
 
 EXIT_CODES = {"finished": 0, "faulted": 1, "aborted": 130}
 
@@ -32,10 +35,15 @@ def format_summary(outcome: Any) -> str:
                      f"{_fmt(1e6 * s['circle_rms_m'], '.1f', ' µm')}")
     if "orientation_before_arcsec" in s:
         lines.append(
-            f"  orientation error (RMS, S0 axes, {s.get('calibration_fields', '?')} fields): "
-            f"{_fmt(s['orientation_before_arcsec'], '.1f', '″')} theoretical alignment → "
-            f"{_fmt(s.get('orientation_after_arcsec'), '.1f', '″')} after compensation "
+            f"  orientation error ({COMPONENT_RMS.label}, {s.get('calibration_fields', '?')} "
+            f"fields): {_fmt(s['orientation_before_arcsec'], '.1f', '″')} theoretical alignment"
+            f" → {_fmt(s.get('orientation_after_arcsec'), '.1f', '″')} after compensation "
             f"({s.get('calibration_iterations', '?')} iterations)")
+    if "orientation_before_geodesic_rms_arcsec" in s:
+        lines.append(
+            f"    {GEODESIC_RMS.label} (= √3 × the above, as in orientation_error.png): "
+            f"{_fmt(s['orientation_before_geodesic_rms_arcsec'], '.1f', '″')} → "
+            f"{_fmt(s.get('orientation_after_geodesic_rms_arcsec'), '.1f', '″')}")
     if "calibration_from" in s:
         lines.append(f"  compensation table: {s['calibration_from']}")
     for key, n in sorted(s.get("points", {}).items()):

@@ -6,7 +6,8 @@ order is the cartesian product with θi outermost, then φi, θs, and φs innerm
 sweeps θs for one incidence before the sample moves to the next); explicit ``fields:`` keep their
 order. A ``{start, stop, step}`` axis is start, start+step, ... up to stop inclusive (stop is
 included when it lies within 1e-9·step of a step, and is then exactly stop: no value of a range
-lies beyond its stop, so none beyond the bounds the schema checked stop against).
+lies beyond its stop, so none beyond the bounds the schema checked stop against); its values
+are rounded to the decimals of start and step (0.1 + 2 × 0.1 is 0.3).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass
+from decimal import Decimal
 from pathlib import Path
 from typing import Any
 
@@ -59,12 +61,20 @@ class SequenceConfig:
         raise KeyError(label)
 
 
+def _decimals(*values: float) -> int:
+    """The decimal places that write ``values`` exactly (their shortest repr), at most 12."""
+    places = [-int(Decimal(repr(float(v))).as_tuple().exponent) for v in values]
+    return min(12, max(0, *places))
+
+
 def expand_axis(axis: object) -> NDArray[np.float64]:
     """A grid axis (number, list, or {start, stop, step}) → its values in degrees."""
     if isinstance(axis, dict):
         start, stop, step = float(axis["start"]), float(axis["stop"]), float(axis["step"])
         n = int(np.floor((stop - start) / step + 1e-9)) + 1
-        values = start + step * np.arange(n)
+        # the values the file denotes, in its own decimals: 0.1 + 2 × 0.1 is 0.3, not
+        # 0.30000000000000004 (the CSV export writes these commanded angles as they are)
+        values = np.round(start + step * np.arange(n), _decimals(start, step))
         # an included stop is stop itself: start + k·step may exceed it by the tolerance or by
         # rounding, and a stop just inside a bound (θ < 90) must not become a value beyond it
         values[-1] = min(values[-1], stop)
@@ -81,6 +91,30 @@ def expand_grid(grid: dict[str, Any]) -> NDArray[np.float64]:
     return np.stack([m.ravel() for m in mesh], axis=-1)
 
 
+def phase_labels(kinds: list[str]) -> list[str]:
+    """A phase's label from its kind and rank: ``acquire``, ``acquire-2``, ... (the key of its
+    points in the store and of ``export --phase``)."""
+    counts: dict[str, int] = {}
+    labels = []
+    for kind in kinds:
+        counts[kind] = counts.get(kind, 0) + 1
+        labels.append(kind if counts[kind] == 1 else f"{kind}-{counts[kind]}")
+    return labels
+
+
+def commanded_fields_deg(data: dict[str, Any]) -> dict[str, NDArray[np.float64]]:
+    """Per phase label, the fields ``(N, 4)`` [θi, φi, θs, φs] in degrees exactly as the
+    validated sequence ``data`` gives them (grids expanded; ``fields: auto`` left out)."""
+    entries = [next(iter(e.items())) for e in data.get("phases", [])]
+    out: dict[str, NDArray[np.float64]] = {}
+    for label, (_, params) in zip(phase_labels([k for k, _ in entries]), entries, strict=True):
+        if "grid" in params:
+            out[label] = expand_grid(params["grid"])
+        elif isinstance(params.get("fields"), list):
+            out[label] = np.asarray(params["fields"], float).reshape(-1, 4)
+    return out
+
+
 def load_sequence(path: str | Path, *, relative_to: str | Path | None = None) -> SequenceConfig:
     """Load and validate a sequence file, expanding its grids; errors are ConfigurationErrors.
 
@@ -92,11 +126,10 @@ def load_sequence(path: str | Path, *, relative_to: str | Path | None = None) ->
     data = schema.validate("sequence", doc)
     ctx = schema.Context(doc)
     phases: list[PhaseSpec] = []
-    counts: dict[str, int] = {}
+    labels = phase_labels([next(iter(e)) for e in data["phases"]])
     for i, entry in enumerate(data["phases"]):
         (kind, params), = entry.items()
-        counts[kind] = counts.get(kind, 0) + 1
-        label = kind if counts[kind] == 1 else f"{kind}-{counts[kind]}"
+        label = labels[i]
         fields = None
         if "grid" in params:
             sizes = [expand_axis(params["grid"][k]).size for k in _AXES]

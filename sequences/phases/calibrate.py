@@ -25,6 +25,11 @@ import numpy as np
 
 from bsdf_instrument.compensation import CompensationTable
 from bsdf_instrument.limits import check_correction, raise_if
+from bsdf_instrument.orientation_stats import (
+    COMPONENT_RMS,
+    component_rms_arcsec,
+    geodesic_rms_arcsec,
+)
 from bsdf_instrument.planning import (
     correction_for,
     orientation_error_s0,
@@ -37,11 +42,8 @@ from sequences.phases.calibration_source import check_bound, table_metadata, unp
 from sequences.phases.common import measure_s3, motion_guard, move_robot, require_geometry
 from sequences.phases.context import PhaseRef, RunContext
 
-
-def rms_arcsec(errors: np.ndarray) -> float:
-    """RMS over components and fields (the paper's Table 2 statistic), arcsec."""
-    e = np.asarray(errors, float)
-    return float(np.sqrt(np.mean(np.square(e))) / ARCSEC) if e.size else float("nan")
+#: RMS over components and fields (the paper's Table 2 statistic), arcsec: one definition
+rms_arcsec = component_rms_arcsec
 
 
 def summarise(ctx: RunContext, iterations: list[dict[str, Any]], table: CompensationTable
@@ -53,6 +55,9 @@ def summarise(ctx: RunContext, iterations: list[dict[str, Any]], table: Compensa
     tries = [it for it in iterations if not it.get("verification")]
     ctx.summary["orientation_before_arcsec"] = rms_arcsec(np.asarray(before))
     ctx.summary["orientation_after_arcsec"] = rms_arcsec(np.asarray(after))
+    ctx.summary["orientation_statistic"] = COMPONENT_RMS.label  # names the two above
+    ctx.summary["orientation_before_geodesic_rms_arcsec"] = geodesic_rms_arcsec(before)
+    ctx.summary["orientation_after_geodesic_rms_arcsec"] = geodesic_rms_arcsec(after)
     selected = table.metadata.get("selected_errors_s0_rad")
     if selected is not None:
         ctx.summary["orientation_after_selected_arcsec"] = rms_arcsec(np.asarray(selected))
@@ -136,6 +141,7 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
                           after_arcsec=rms_arcsec(kept), kept_errors_s0_rad=kept.tolist(),
                           selected_errors_s0_rad=selected.tolist(),
                           after_source="kept corrections re-applied and measured again",
+                          after_statistic=COMPONENT_RMS.label,
                           created=_dt.datetime.now(_dt.UTC).isoformat())
     table = CompensationTable(fields, r_best, t_best, meta)
     ctx.store.save_calibration(table.to_dict(), iterations)
