@@ -1,6 +1,7 @@
 """Exports of a run's points: CSV (one row per point) and Zemax tabular BSDF (``.bsdf``).
 
-Zemax/Radiant tabular BSDF (metrology.md §1.3): ``ScatterRadial``/``ScatterAzimuth`` are measured
+Zemax/Radiant tabular BSDF (Zemax OpticStudio "BSDF data", Radiant
+"BSDF Data Interchange"): ``ScatterRadial``/``ScatterAzimuth`` are measured
 about the *specular* direction, rows = azimuth, columns = radial, one ``TIS`` + nAz × nRad block
 per (SampleRotation, AngleOfIncidence). Our points are in the sample's normal frame, so each grid
 node is mapped back to the normal frame and the BSDF there is interpolated from the measured

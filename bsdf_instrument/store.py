@@ -1124,7 +1124,7 @@ def _lock_holder(fd: int, pid_file: Path) -> str:
 
 def build_metadata(bench: BenchConfig, sequence: SequenceConfig, run_id: str,
                    start: float) -> dict[str, Any]:
-    """The ASTM E2387 items a run records (metrology.md §1.1), from the bench and sequence."""
+    """The ASTM E2387 items a run records, from the bench and sequence."""
     from bsdf_instrument import __version__
 
     o = bench.optics

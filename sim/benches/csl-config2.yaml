@@ -1,5 +1,5 @@
 # CSL BSDF bench twin, configuration 2 (Clermont et al. 2019, Table 1/2: sample SMR spacing 0.3 m).
-# A bench file (prompts/app_api.md): every instrument is the in-process twin back end (`sim`),
+# A bench file (bsdf_instrument/docs/files.md): every instrument is the in-process twin back end (`sim`),
 # the geometry is NOMINAL (what the control software knows), and `twin:` holds the physics
 # (as-built truth, robot errors, noise). Lengths m, angles deg; twin parameter units are in their
 # names (see bsdf_instrument/docs/twin.md for every name and its meaning).

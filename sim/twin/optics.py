@@ -1,7 +1,7 @@
 """Optics of the twin: field angles from true directions, sample BSDF models, the detector signal
 of eq. 1 in the overfilled geometry, and the radiometer's reading model.
 
-Signal physics (metrology.md §1.1, overfilled: the detector pupil sees only part of the lit
+Signal physics (ASTM E2387, overfilled: the detector pupil sees only part of the lit
 area, and S_src is measured through the same pupil): the scattered current is
 
     S_scat = S_src · Ω_det · cos θi_true · BSDF_true(θi, φi, θs, φs at the true angles)

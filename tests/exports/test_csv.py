@@ -30,7 +30,8 @@ def test_rows_in_degrees(new_store) -> None:  # type: ignore[no-untyped-def]
     assert float(r["bsdf_sr-1"]) == pytest.approx(0.1)
     assert float(r["bsdf_std_sr-1"]) == pytest.approx(0.001)
     assert float(r["beta_deg"]) == pytest.approx(math.degrees(0.5))
-    assert float(r["control_error_estimated_arcsec"]) == pytest.approx(3e-6 / math.radians(1 / 3600))
+    assert float(r["control_error_estimated_arcsec"]) == \
+        pytest.approx(3e-6 / math.radians(1 / 3600))
     assert r["true_bsdf_sr-1"] == ""  # no truth on a real bench
     assert float(r["s_src_A"]) == 1e-6
 
