@@ -1106,3 +1106,27 @@ def check_plan(limits: SafetyLimits, plan: FieldPlan, char: Characterisation, *,
     """Every limit for a whole :class:`FieldPlan`, in field order (see :func:`check_commands`)."""
     return list(check_commands(limits, char, Commands.from_plan(plan, phase=phase),
                                beta_start=beta_start).violations)
+
+
+#: the unit of a ``limits:`` key, from its name's suffix (longest first)
+_UNIT_SUFFIXES = (("_m_s2", "m/s²"), ("_m_s", "m/s"), ("_arcsec", "arcsec"), ("_deg", "deg"),
+                  ("_sin", ""), ("_m", "m"))
+
+
+def schema_rows() -> list[tuple[str, str, str, object, str]]:
+    """Every key of the ``limits:`` section as (dotted sub-path, type, unit, default, meaning)
+    for ``bsdf-bench sequence schema``: the sections of :data:`_SCHEMA` and their keys."""
+    rows: list[tuple[str, str, str, object, str]] = []
+
+    def walk(section: str) -> None:
+        for key in _SCHEMA[section]:
+            sub = f"{section}.{key}" if section else key
+            if sub in _SCHEMA:
+                rows.append((sub, "mapping", "", None, "see docs/safety.md"))
+                walk(sub)
+                continue
+            unit = next((u for suffix, u in _UNIT_SUFFIXES if key.endswith(suffix)), "")
+            rows.append((sub, "value", unit, None, "see docs/safety.md"))
+
+    walk("")
+    return rows

@@ -97,6 +97,25 @@ def _is_number(v: object) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool)
 
 
+_SI_PREFIXES = {"": 1.0, "k": 1e3, "m": 1e-3, "u": 1e-6, "µ": 1e-6, "n": 1e-9, "p": 1e-12,
+                "f": 1e-15}
+_WITH_UNIT = re.compile(r"\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([^\W\d_]+)\s*")
+
+
+def unit_hint(text: str, unit: str) -> str | None:
+    """The fix for a number written with its unit (``2mA`` in a field in A): "write 0.002:
+    2 mA as a plain number in A"; None when ``text`` is not a number with a prefix of ``unit``."""
+    m = _WITH_UNIT.fullmatch(text)
+    if m is None or not unit:
+        return None
+    number, suffix = float(m.group(1)), m.group(2)
+    if not suffix.endswith(unit) or suffix[: -len(unit)] not in _SI_PREFIXES:
+        return None
+    prefix = suffix[: -len(unit)]
+    as_unit = f"{m.group(1)} {suffix} as " if prefix else ""
+    return f"write {number * _SI_PREFIXES[prefix]:g}: {as_unit}a plain number in {unit}"
+
+
 class Num(Spec):
     """A finite number in ``unit`` with optional bounds (``lo``/``hi``; ``*_open`` excludes)."""
 
@@ -123,8 +142,9 @@ class Num(Spec):
             if not isinstance(value, int) or isinstance(value, bool):
                 raise ctx.error(path, f"expected an integer, got {_show(value)}", value)
         elif not _is_number(value):
+            hint = unit_hint(value, self.unit) if isinstance(value, str) else None
             raise ctx.error(path, f"expected a number{unit and ' in' + unit}, got {_show(value)}",
-                            value, hint="write a plain number such as 0.5")
+                            value, hint=hint or "write a plain number such as 0.5")
         v = float(value)  # type: ignore[arg-type]
         if not math.isfinite(v):
             raise ctx.error(path, f"must be finite, got {value!r}", value)
@@ -139,6 +159,32 @@ class Num(Spec):
         rng = self.range_text()
         yield FieldDoc(kind, path, self.type_name + (f" {rng}" if rng else ""), self.unit,
                        None if default is _MISSING else default, required, meaning)
+
+
+#: below this an orientation tolerance is under what the tracker resolves (its S3 orientation
+#: scatters by arcseconds per measurement, docs/model.md): never reached, so most likely a value
+#: written in another unit (0.005 meaning 0.005° = 18″)
+MIN_ORIENTATION_TOLERANCE_ARCSEC = 0.1
+
+
+class Tolerance(Num):
+    """An orientation tolerance in arcsec; a value below
+    :data:`MIN_ORIENTATION_TOLERANCE_ARCSEC` is refused with the unit it was likely meant in."""
+
+    def __init__(self, hi: float | None = None):
+        super().__init__("arcsec", MIN_ORIENTATION_TOLERANCE_ARCSEC, hi)
+
+    def validate(self, value: object, path: PathKey, ctx: Context) -> object:
+        lo = MIN_ORIENTATION_TOLERANCE_ARCSEC
+        if _is_number(value) and 0 < float(value) < lo:  # type: ignore[arg-type]
+            v = float(value)  # type: ignore[arg-type]
+            as_deg = v * 3600
+            degrees = as_deg >= lo and (self.hi is None or as_deg <= self.hi)
+            raise ctx.error(path, f"{v:g} arcsec is below what the tracker resolves (a tolerance "
+                            f"under {lo:g}″ is never reached)", value,
+                            hint=f"was it in degrees? {v:g}° = {as_deg:g}″: write {as_deg:g}"
+                            if degrees else f"write at least {lo:g} (arcsec)")
+        return super().validate(value, path, ctx)
 
 
 class Text(Spec):
@@ -186,19 +232,43 @@ class Flag(Spec):
 
     def validate(self, value: object, path: PathKey, ctx: Context) -> object:
         if not isinstance(value, bool):
-            raise ctx.error(path, f"expected true or false, got {_show(value)}", value)
+            yaml11 = isinstance(value, str) and value.lower() in ("yes", "no", "on", "off")
+            raise ctx.error(path, f"expected true or false, got {_show(value)}", value,
+                            hint="write true or false (yes/no/on/off are text in YAML 1.2, "
+                            "which this file is read as)" if yaml11 else None)
         return value
 
 
+#: one documented key of a section another layer validates: (sub-path, type, unit, default,
+#: meaning)
+KeyDoc = tuple[str, str, str, object, str]
+
+
 class Free(Spec):
-    """A mapping passed through unvalidated (driver options, twin parameters)."""
+    """A mapping passed through here and validated where it is used (driver options; the safety
+    limits, the twin parameters). ``keys``: ``"module:function"`` returning the :data:`KeyDoc`
+    rows of the section, so ``sequence schema`` lists them (imported only to document)."""
 
     type_name = "mapping (free)"
+
+    def __init__(self, keys: str | None = None, checked_by: str = ""):
+        self.keys, self.checked_by = keys, checked_by
+        if keys:
+            self.type_name = "mapping"
 
     def validate(self, value: object, path: PathKey, ctx: Context) -> object:
         if not isinstance(value, dict):
             raise ctx.error(path, f"expected a mapping, got {_show(value)}", value)
         return value
+
+    def docs(self, kind, path, required, default, meaning):  # type: ignore[no-untyped-def]
+        yield from super().docs(kind, path, required, default, meaning)
+        if self.keys:
+            import importlib
+
+            module, _, name = self.keys.partition(":")
+            for sub, type_, unit, dflt, what in getattr(importlib.import_module(module), name)():
+                yield FieldDoc(kind, f"{path}.{sub}", type_, unit, dflt, False, what)
 
 
 class ListOf(Spec):
@@ -380,8 +450,31 @@ class Either(Spec):
     def validate(self, value: object, path: PathKey, ctx: Context) -> object:
         spec = self.options.get(self._kind(value))
         if spec is None:
-            raise ctx.error(path, f"expected {self.type_name}, got {_show(value)}", value)
+            raise ctx.error(path, f"expected {self.allowed()}, got {_show(value)}", value)
+        number = self.options.get("number")
+        if (isinstance(value, str) and isinstance(spec, Text) and spec.choices
+                and value not in spec.choices and isinstance(number, Num)):
+            # a text that is not a choice, where a number is allowed too: say both
+            close = difflib.get_close_matches(value, spec.choices, n=1)
+            hint = unit_hint(value, number.unit) or (
+                f"did you mean {close[0]!r}?" if close else
+                f"write {' or '.join(spec.choices)}, or a plain number in {number.unit}")
+            raise ctx.error(path, f"{value!r} is not {self.allowed()}", value, hint=hint)
         return spec.validate(value, path, ctx)
+
+    def allowed(self) -> str:
+        """The values this field takes, in words: "auto or a number in A (> 0)"."""
+        words = []
+        for spec in self.options.values():
+            if isinstance(spec, Text) and spec.choices:
+                words.append(" or ".join(spec.choices))
+            elif isinstance(spec, Num):
+                rng = spec.range_text()
+                words.append(f"a number{' in ' + spec.unit if spec.unit else ''}"
+                             + (f" ({rng})" if rng else ""))
+            else:
+                words.append(spec.type_name)
+        return " or ".join(words)
 
     def docs(self, kind, path, required, default, meaning):  # type: ignore[no-untyped-def]
         yield FieldDoc(kind, path, self.type_name, self.unit,
@@ -546,8 +639,10 @@ BENCH = Struct({
         "home_joints_deg": Field(Vec(6, "deg", -360, 360), "the joints at the home pose: they "
                                  "fix the IK branch every linear move keeps", True),
     }), "the robot arm: joint-space safety checks (limits.joints) and the twin's arm"),
-    "limits": Field(Free(), "safety limits (validated by the safety layer)", default={}),
-    "twin": Field(Free(), "twin physics parameters (validated by sim.twin)"),
+    "limits": Field(Free("bsdf_instrument.limits:schema_rows"),
+                    "safety limits (validated by the safety layer, docs/safety.md)", default={}),
+    "twin": Field(Free("sim.twin.params:schema_rows"),
+                  "twin physics parameters (validated by sim.twin, docs/twin.md)"),
 })
 
 # --- sequence file -------------------------------------------------------------------------
@@ -616,7 +711,7 @@ SEQUENCE = Struct({
             "count": Field(Num("", 1, 100_000, integer=True), "with fields: auto, how many",
                            default=24),
             "grid": Field(GRID, "field grid"),
-            "tolerance_arcsec": Field(Num("arcsec", 0, lo_open=True),
+            "tolerance_arcsec": Field(Tolerance(),
                                       "stop iterating below this orientation error (geodesic "
                                       "angle of R_actual·R_desired⁻¹)", default=20.0),
             "max_iterations": Field(Num("", 1, 100, integer=True), "fine-control iterations",
@@ -646,7 +741,7 @@ SEQUENCE = Struct({
                                   "closed_loop: then measure S3 and correct until within "
                                   "closed_loop.tolerance_arcsec", default="table"),
             "closed_loop": Field(Struct({
-                "tolerance_arcsec": Field(Num("arcsec", 0.1, 3600), "stop below this "
+                "tolerance_arcsec": Field(Tolerance(3600), "stop below this "
                                           "measured orientation error (geodesic)", default=8.0),
                 "max_moves": Field(Num("", 0, 20, integer=True), "corrective moves per field "
                                    "at most", default=6),

@@ -1,15 +1,17 @@
 """Safe YAML loading that remembers where every key and item came from.
 
 The text is *composed* into nodes with ``yaml.SafeLoader`` and the nodes are turned into plain
-Python values here, so nothing is ever evaluated: only the YAML core scalar types (null, bool,
-int, float, str; timestamps are kept as their text) are accepted, and any other tag
-(``!!python/object``, ``!!binary``, custom tags) is an error. Every mapping key and sequence item
-gets the 1-based line it starts on, keyed by its path (``("phases", 2, "acquire")``), so the
+Python values here, so nothing is ever evaluated: only the YAML core scalar types (null, bool, int,
+float, str; timestamps are kept as their text) are accepted, read as YAML 1.2 where 1.1 surprises:
+``yes``/``no``/``on``/``off`` and sexagesimal ``1:30`` are text, ``1e-3`` is a number, and a
+leading-zero integer (``0012``: 1.1 octal 10, 1.2 decimal 12) is refused with a hint; and any other
+tag (``!!python/object``, ``!!binary``, custom tags) is an error. Every mapping key and sequence
+item gets the 1-based line it starts on, keyed by its path (``("phases", 2, "acquire")``), so the
 validator can name ``file:line``. Duplicate keys, merge keys (``<<``), recursive aliases, deep
 nesting, oversized files and anything that is not a regular file (``/dev/zero``, a FIFO, a
 directory) are refused with a :class:`~drivers.errors.ConfigurationError`. Every file the project
-reads as configuration goes through :func:`read_text` (bench, sequence, characterisation file,
-a run's metadata), so each is read with the same size cap.
+reads as configuration goes through :func:`read_text` (bench, sequence, characterisation file, a
+run's metadata), so each is read with the same size cap.
 """
 
 from __future__ import annotations
@@ -302,13 +304,21 @@ class _Builder:
         tag, text = node.tag, node.value
         if tag == _CORE + "str":
             if node.style is None and _NUMBER.fullmatch(text):
+                if _LEADING_ZERO.fullmatch(text):  # 0019: 1.1 text, 1.2 the number 19
+                    self._leading_zero(node, text, path)
                 return _number(text)  # YAML 1.1 reads 1e-3 as a string; we read it as 0.001
             return self._encodable(node, text, path)
         if tag == _CORE + "null":
             return None
         if tag == _CORE + "bool":
-            return text.lower() in ("true", "yes", "on", "y")
+            if text.lower() not in _BOOLS_1_2:  # yes/no/on/off: YAML 1.2 text, not a boolean
+                return self._encodable(node, text, path)
+            return text.lower() == "true"
+        if tag in (_CORE + "int", _CORE + "float") and ":" in text:
+            return self._encodable(node, text, path)  # 1:30 is text in YAML 1.2, not 90
         if tag == _CORE + "int":
+            if _LEADING_ZERO.fullmatch(text.replace("_", "")):
+                self._leading_zero(node, text, path)
             return _int(text)
         if tag == _CORE + "float":
             return _float(text)
@@ -317,6 +327,22 @@ class _Builder:
         self._err(node, f"tag {tag!r} is not allowed", path,
                   "only plain YAML numbers, strings, booleans and null")
         return None  # pragma: no cover
+
+
+    def _leading_zero(self, node: ScalarNode, text: str, path: PathKey) -> None:
+        """``0012``: YAML 1.1 reads 10 (octal), YAML 1.2 reads 12, and the writer most likely
+        meant the text "0012" (an id): refused, with both readings and the two fixes."""
+        t = text.replace("_", "").lstrip("+-")
+        octal = f"octal {int(t, 8)}" if set(t) <= set("01234567") else "not a number"
+        self._err(node, f"{text} has a leading zero: YAML 1.1 reads it as {octal}, YAML 1.2 as "
+                  f"{int(t, 10)}", path,
+                  f"quote it ('{text}') for a text such as an id, or write {int(t, 10)} for a "
+                  "number")
+
+
+#: the booleans of YAML 1.2's core schema (1.1's yes/no/on/off are read as text)
+_BOOLS_1_2 = ("true", "false")
+_LEADING_ZERO = re.compile(r"[-+]?0[0-9]+")
 
 
 def _number(text: str) -> int | float:

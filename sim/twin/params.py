@@ -378,6 +378,23 @@ def from_bench(bench: Any) -> TwinParams:
         raise (locate(exc, "twin.") if locate else exc) from None
 
 
+def schema_rows() -> list[tuple[str, str, str, object, str]]:
+    """Every parameter of the ``twin:`` section as (``group.name``, type with its range, unit,
+    default, meaning) for ``bsdf-bench sequence schema``."""
+    rows: list[tuple[str, str, str, object, str]] = []
+    for name, default, unit, doc in TwinParams().describe():
+        kind = ("int" if isinstance(default, int) and not isinstance(default, bool) else
+                "number" if isinstance(default, float) else
+                "list" if isinstance(default, tuple) else
+                "bool" if isinstance(default, bool) else "string")
+        rng = RANGES.get(name)
+        if rng is not None:
+            kind += f" in [{rng[0]:g}, {rng[1]:g}]"
+        rows.append((name, kind, "" if unit == "1" else unit,
+                     list(default) if isinstance(default, tuple) else default, doc))
+    return rows
+
+
 def parameter_names() -> list[str]:
     """Every dotted parameter name."""
     return [name for name, *_ in TwinParams().describe()]

@@ -171,8 +171,9 @@ def arm_systematic_change(twin: Twin, d_rot_rms: float, n: int = 512, seed: int 
 
 # -- the phases on the twin ----------------------------------------------------------------------
 #: calibrate for Table 2: one correction per field (the paper's single iteration): a tolerance
-#: no move reaches, one iteration; the phase then re-measures the kept correction
-ONE_ITERATION = {"tolerance_arcsec": 1e-3, "max_iterations": 1}
+#: no move reaches (the smallest a sequence takes), one iteration; the phase then re-measures the
+#: kept correction
+ONE_ITERATION = {"tolerance_arcsec": 0.1, "max_iterations": 1}
 #: readings of the Lambertian acquisitions (each point, and the reference and dark)
 N_READ, NPLC = 10, 10.0
 

@@ -44,6 +44,20 @@ def test_quoted_error_messages_are_real(tmp_path: Path) -> None:
 
 
 def test_every_field_is_documented() -> None:
+    """files.md lists every field; the keys of ``limits:`` and ``twin:`` (which ``sequence
+    schema`` lists too) are documented in safety.md and twin.md."""
     text = DOC.read_text()
-    missing = [f.path for f in schema_fields() if f"`{f.path}`" not in text]
+    safety = (DOC.parent / "safety.md").read_text()
+    twin = (DOC.parent / "twin.md").read_text()
+    missing = []
+    for f in schema_fields():
+        if f.path.startswith("limits."):
+            leaf = f.path.rsplit(".", 1)[-1]
+            ok = re.search(r"[`\s{,]" + re.escape(leaf) + r"\b", safety) is not None
+        elif f.path.startswith("twin."):
+            ok = f"`{f.path.removeprefix('twin.')}`" in twin
+        else:
+            ok = f"`{f.path}`" in text
+        if not ok:
+            missing.append(f.path)
     assert not missing

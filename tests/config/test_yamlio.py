@@ -23,7 +23,7 @@ def test_dotted() -> None:
 
 
 def test_scalars_core_only() -> None:
-    doc = load_text("a: 2e-3\nb: 1_000\nc: .inf\nd: null\ne: 'on'\non: yes\nf: 2026-01-01\n")
+    doc = load_text("a: 2e-3\nb: 1_000\nc: .inf\nd: null\ne: 'on'\non: true\nf: 2026-01-01\n")
     assert doc.data == {"a": 0.002, "b": 1000, "c": float("inf"), "d": None, "e": "on",
                         "on": True, "f": "2026-01-01"}
 
