@@ -3,9 +3,11 @@
 Our records (structlog) are rendered and written by the last processor of their chain, with no
 stdlib round trip; foreign records (stdlib: pyvisa, transitions, drivers) come in through one root
 handler and get the same keys. Both go to the same outputs: the JSON file (everything) and the
-console (warnings and errors). Each JSON line carries the same keys: ``timestamp`` (ISO,
-UTC), ``level``, ``event``, ``run_id``, ``phase``, ``field`` and ``instrument`` (null when they do
-not apply), plus the event's own data.
+console (warnings and errors; with ``console_level=logging.INFO``, ``--verbose``, the info events
+too: connections, state changes, the source reference), one line per event in human units without
+logger names (:func:`console_line`). Each JSON line carries the same keys: ``timestamp`` (ISO, UTC),
+``level``, ``event``, ``run_id``, ``phase``, ``field`` and ``instrument`` (null when they do not
+apply), plus the event's own data.
 
 Context (run id, phase, field, instrument) travels in :mod:`contextvars`, which do not propagate to
 new threads (Python 3.11); :func:`start_thread` runs a target in a copy of the caller's context,
@@ -101,6 +103,8 @@ class _Output:
     def write(self, event_dict: MutableMapping[str, Any], level: int = logging.INFO) -> None:
         try:
             line = self._render(dict(event_dict))
+            if not line:
+                return
             stream = self._stream if self._stream is not None else sys.stderr
             with self._lock:
                 stream.write(line + "\n")
@@ -212,11 +216,86 @@ def _render_json(event_dict: MutableMapping[str, Any]) -> str:
 _JSON_RENDERER = structlog.processors.JSONRenderer(default=json_default)
 
 
+#: events the console does not repeat (the closing summary prints them in full)
+_CONSOLE_SKIP = frozenset({"summary"})
+_EXTRA_SKIP = frozenset({"timestamp", "level", "event", "logger", "run_id", "message", "hint",
+                         "exc_info", "exception"})
+#: SI prefixes of a current in A and a length in m on the console
+_PREFIXES = ((1.0, ""), (1e-3, "m"), (1e-6, "µ"), (1e-9, "n"), (1e-12, "p"), (1e-15, "f"))
+
+
+def _scaled(value: float, unit: str) -> str:
+    for factor, prefix in _PREFIXES:
+        if abs(value) >= factor or factor == _PREFIXES[-1][0]:
+            return f"{value / factor:.4g} {prefix}{unit}"
+    return f"{value:.4g} {unit}"  # pragma: no cover
+
+
+_UNITS: tuple[tuple[str, Callable[[float], str]], ...] = (
+    ("_arcsec", lambda x: f"{x:.1f}″"), ("_deg", lambda x: f"{x:.4g}°"),
+    ("_rad", lambda x: f"{x * 206264.80624709636:.1f}″"), ("_um", lambda x: f"{x:.3g} µm"),
+    ("_a", lambda x: _scaled(x, "A")), ("_m", lambda x: _scaled(x, "m")),
+    ("_s", lambda x: f"{x:.3g} s"))
+
+
+def _is_num(v: Any) -> bool:
+    return isinstance(v, int | float | np.floating | np.integer) and not isinstance(v, bool)
+
+
+def _text(value: Any, fmt: Callable[[float], str] | None) -> str:
+    if _is_num(value):
+        if fmt is not None:
+            return fmt(float(value))
+        return str(value) if isinstance(value, int | np.integer) else f"{float(value):.4g}"
+    if isinstance(value, list | tuple) and value and all(_is_num(v) for v in value):
+        return "[" + ", ".join(_text(v, fmt) for v in value) + "]"
+    if isinstance(value, dict) and value and all(_is_num(v) for v in value.values()):
+        return "{" + ", ".join(f"{k} {_text(v, fmt)}" for k, v in value.items()) + "}"
+    text = str(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def human_value(key: str, value: Any) -> tuple[str, str]:
+    """(label, text) of one event item for a person: the unit suffix of the key becomes the
+    unit of the number (``error_arcsec=16.70128`` → ``error 16.7″``, ``s_src_a=1e-4`` →
+    ``s_src 100 µA``; also each number of a list or mapping), other floats with 4 significant
+    digits."""
+    for suffix, fmt in _UNITS:
+        if key.endswith(suffix):
+            return key[: -len(suffix)], _text(value, fmt)
+    return key, _text(value, None)
+
+
+def console_line(event_dict: MutableMapping[str, Any]) -> str:
+    """One line per event for a person (no logger name, no ISO timestamp, human units):
+    ``warning [calibrate, field 3] calibration tolerance not reached: error 16.7″, ...``."""
+    level = str(event_dict.get("level", "info"))
+    where = ", ".join(f"{k} {event_dict[k]}" if k == "field" else str(event_dict[k])
+                      for k in ("phase", "field", "instrument") if event_dict.get(k) is not None)
+    event = str(event_dict.get("event", ""))
+    head = event_dict.get("message") or event.replace("_", " ")
+    items = ", ".join(" ".join(human_value(k, v)).replace("_", " ")
+                      for k, v in event_dict.items()
+                      if k not in _EXTRA_SKIP and k not in STANDARD_KEYS and v is not None)
+    text = f"{level if level != 'info' else ''} {f'[{where}] ' if where else ''}{head}".strip()
+    if items:
+        text += f": {items}"
+    if event_dict.get("hint"):
+        text += f" ({event_dict['hint']})"
+    if event_dict.get("exception"):
+        text += f" | {str(event_dict['exception']).strip().splitlines()[-1]}"
+    return " ".join(text.split())  # one line, whatever the values held
+
+
 def _console_renderer(colors: bool) -> Callable[[MutableMapping[str, Any]], str]:
-    renderer = structlog.dev.ConsoleRenderer(colors=colors)
+    """The console's renderer (:func:`console_line`; ``colors`` is accepted for the call sites
+    and unused: one plain line reads the same on a terminal and in a captured log)."""
+    del colors
 
     def render(event_dict: MutableMapping[str, Any]) -> str:
-        return str(renderer(None, "", _drop_empty_standard_keys(None, "", event_dict)))
+        if event_dict.get("event") in _CONSOLE_SKIP:
+            return ""
+        return console_line(event_dict)
     return render
 
 
@@ -279,17 +358,6 @@ def get_logger(name: str = "sequences") -> Any:
     return structlog.get_logger(name)
 
 
-def _drop_empty_standard_keys(
-    _logger: object, _name: str, event_dict: MutableMapping[str, Any]
-) -> MutableMapping[str, Any]:
-    """The console shows only the keys that say something (no ``field=None`` noise)."""
-    for key in (*STANDARD_KEYS, "logger"):
-        if event_dict.get(key) is None:
-            event_dict.pop(key, None)
-    event_dict.pop("run_id", None)
-    return event_dict
-
-
 @contextlib.contextmanager
 def run_logging(
     run_dir: Path,
@@ -301,9 +369,10 @@ def run_logging(
     """Log to ``run_dir/log.jsonl`` (appending, so a resumed run continues the same file;
     anything there but a regular file of its own is refused: :func:`store.open_run_file`).
 
-    Everything goes to the file; the console gets warnings and errors only (a person watches
-    the progress bars and the closing summary; ``grep`` the JSON lines for the rest). If the
-    file cannot be written (disk full) it keeps its whole lines, one notice goes to stderr and
+    Everything goes to the file; the console gets the events from ``console_level`` on (default
+    warnings and errors: a person watches the progress bars and the closing summary;
+    ``logging.INFO`` adds connections, state changes and the reference readings), one line each. If
+    the file cannot be written (disk full) it keeps its whole lines, one notice goes to stderr and
     the warnings and errors go on to stderr (:class:`_FileOutput`); nothing here raises.
 
     The outputs (and a root handler for the stdlib records of other libraries) are active for

@@ -14,6 +14,7 @@ import contextlib
 import datetime as _dt
 import inspect
 import json
+import logging
 import secrets
 import sys
 import threading
@@ -351,10 +352,8 @@ def prepare_new(
     check_limits(bench, sequence)
     run_dir = Path(out) if out is not None else default_run_dir(sequence)
     if (run_dir / "run.sqlite").exists():
-        raise ConfigurationError("this folder already holds a run", file=str(run_dir),
-                                 field="--out",
-                                 hint=f"continue it with `bsdf-bench resume {run_dir}` or "
-                                      "choose another --out")
+        message, hint = _existing_run(run_dir)
+        raise ConfigurationError(message, file=str(run_dir), field="--out", hint=hint)
     if seed is None:
         seed = default_seed(bench)
     elif seed < 0:
@@ -467,6 +466,31 @@ def prepare_resume(
                        done_before=done, lock=lock)
 
 
+def _existing_run(run_dir: Path) -> tuple[str, str]:
+    """(message, hint) for ``run --out`` on a folder that holds a run: what works depends on its
+    status (a finished run cannot be resumed; its results can be read)."""
+    from bsdf_instrument.store import RunStore
+
+    try:
+        with RunStore.open(run_dir, read_only=True) as store:
+            status = store.status
+    except Exception:  # unreadable: say what the folder is without its status
+        status = None
+    if status == "finished":
+        return ("this folder already holds a finished run",
+                f"choose another --out for a new run; this one's results: `bsdf-bench report "
+                f"{run_dir}`, `bsdf-bench export {run_dir}`")
+    return (f"this folder already holds a run{f' ({status})' if status else ''}",
+            f"continue it with `bsdf-bench resume {run_dir}` or choose another --out")
+
+
+def _sequence_of(metadata: Mapping[str, Any]) -> str:
+    """The sequence file a run was started from (its metadata), else ``SEQUENCE``."""
+    seq = metadata.get("sequence")
+    name = seq.get("file") if isinstance(seq, Mapping) else None
+    return str(name) if isinstance(name, str) and name else "SEQUENCE"
+
+
 def _verified_files(run_dir: Path, metadata: Mapping[str, Any], store: Any) -> tuple[Any, Any]:
     """The run folder's bench and sequence, refused (ConfigurationError) when the run is
     finished or they, a lent calibration or the stored points differ from what the run
@@ -475,7 +499,9 @@ def _verified_files(run_dir: Path, metadata: Mapping[str, Any], store: Any) -> t
 
     if store.status == "finished":
         raise ConfigurationError("this run is already finished", file=str(run_dir),
-                                 hint="start a new run with `bsdf-bench run`")
+                                 hint=f"its results: `bsdf-bench report {run_dir}`, `bsdf-bench "
+                                      f"export {run_dir}`; to measure again, `bsdf-bench run "
+                                      f"{_sequence_of(metadata)} --out NEW_FOLDER`")
     # the copies' relative paths (extends, characterisation_file, calibration) start where the
     # originals were; a file they name that changed since changes the content and is refused
     bench = load_bench(run_dir / "bench.yaml",
@@ -506,19 +532,22 @@ def paused_for(store: Any) -> str | None:
     return str(needed[-1].get("fault") or "") if needed else ""
 
 
-def execute(prepared: PreparedRun, *, console: IO[str] | None = sys.stderr) -> RunOutcome:
-    """Run the sequencer inside the run's logging; return the outcome and the summary."""
+def execute(prepared: PreparedRun, *, console: IO[str] | None = sys.stderr,
+            verbose: bool = False) -> RunOutcome:
+    """Run the sequencer inside the run's logging; return the outcome and the summary.
+    ``verbose``: the console shows the info events too (connections, transitions, reference)."""
     try:
-        return _execute(prepared, console)
+        return _execute(prepared, console, logging.INFO if verbose else logging.WARNING)
     finally:
         if prepared.lock is not None:
             prepared.lock.release()
 
 
-def _execute(prepared: PreparedRun, console: IO[str] | None) -> RunOutcome:
+def _execute(prepared: PreparedRun, console: IO[str] | None, console_level: int) -> RunOutcome:
     store = prepared.store
     seq = prepared.sequencer
-    with logs.run_logging(prepared.run_dir, store.run_id, console=console):
+    with logs.run_logging(prepared.run_dir, store.run_id, console=console,
+                          console_level=console_level):
         log = logs.get_logger("sequences.runner")
         log.info("run_resumed" if prepared.resumed else "run_started",
                  run_dir=prepared.run_dir, sequence=prepared.sequence.name,

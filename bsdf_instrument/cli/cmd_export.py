@@ -17,11 +17,14 @@ HELP = "export a run's measured points as CSV or Zemax .bsdf"
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("run_dir", metavar="RUN_DIR", type=user_path, help="the run folder")
-    p.add_argument("--format", choices=("csv", "zemax"), default="csv")
+    p.add_argument("--format", choices=("csv", "zemax"), default="csv",
+                   help="csv: one row per point (docs/files.md, CSV); zemax: a Zemax tabular "
+                        ".bsdf on the specular grid (default: %(default)s)")
     p.add_argument("--output", metavar="FILE", default=None, type=user_path,
                    help="file to write (default: RUN_DIR/exports/<phase>.csv|.bsdf)")
     p.add_argument("--phase", default="acquire",
-                   help="which acquisition (acquire, acquire-2, ...; default acquire)")
+                   help="which acquisition: acquire, acquire-2, ... for a sequence's first, "
+                        "second, ... acquire phase (default: %(default)s)")
 
 
 _READ_ONLY = (errno.EROFS, errno.EACCES, errno.EPERM)
@@ -54,9 +57,12 @@ def run(args: argparse.Namespace) -> int:
     store = RunStore.open(Path(args.run_dir), read_only=True)
     try:
         if not store.points(args.phase):
-            raise ConfigurationError(f"no points stored for phase {args.phase!r}",
-                                     file=str(args.run_dir), field="--phase", value=args.phase,
-                                     hint="run or resume the sequence first")
+            stored = sorted({p.phase for p in store.points(None)})
+            raise ConfigurationError(
+                f"no points stored for phase {args.phase!r}", file=str(args.run_dir),
+                field="--phase", value=args.phase,
+                hint=f"this run has points of {', '.join(stored)}: give --phase {stored[0]}"
+                if stored else "this run has no points yet: resume it, or run the sequence")
         export = export_csv if args.format == "csv" else export_zemax
         try:
             out = export(store, args.output, phase=args.phase)

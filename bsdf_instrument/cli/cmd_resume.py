@@ -17,6 +17,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--time-scale", type=float, default=None, metavar="X",
                    help="twin only: really wait X seconds per simulated second")
     p.add_argument("--quiet", action="store_true", help="no progress bars or log lines")
+    p.add_argument("--verbose", action="store_true",
+                   help="the console shows the info events too: connections, state changes, "
+                        "the source reference (default: warnings and errors only)")
     p.add_argument("--wal-merged", action="store_true",
                    help="the killed run's run.sqlite-wal was merged into run.sqlite by an SQLite "
                         "tool: accept it once it is intact and holds the last point log.jsonl "
@@ -31,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     prepared = prepare_resume(args.run_dir, time_scale=args.time_scale, progress_stream=stream,
                               wal_merged=args.wal_merged)
     with interrupt_aborts(prepared.sequencer):
-        outcome = execute(prepared, console=stream)
+        outcome = execute(prepared, console=stream, verbose=args.verbose)
     print(format_summary(outcome))
     from bsdf_instrument.cli.cmd_run import EXIT_PAUSED
 

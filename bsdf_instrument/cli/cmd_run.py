@@ -25,6 +25,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="twin only: really wait X seconds per simulated second "
                         "(default: no waiting)")
     p.add_argument("--quiet", action="store_true", help="no progress bars or log lines")
+    p.add_argument("--verbose", action="store_true",
+                   help="the console shows the info events too: connections, state changes, "
+                        "the source reference (default: warnings and errors only)")
     p.add_argument("--dry-run", action="store_true",
                    help="connect nothing: compute every pose and stage angle of the sequence and "
                         "check them against the bench's limits (exit 1 on a violation)")
@@ -76,6 +79,6 @@ def run(args: argparse.Namespace) -> int:
     prepared = prepare_new(args.sequence, args.bench, args.out, args.seed,
                            time_scale=args.time_scale, progress_stream=stream)
     with interrupt_aborts(prepared.sequencer):
-        outcome = execute(prepared, console=stream)
+        outcome = execute(prepared, console=stream, verbose=args.verbose)
     print(format_summary(outcome))
     return EXIT_PAUSED if outcome.state == "paused" else exit_code(outcome)

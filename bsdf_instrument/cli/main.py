@@ -42,7 +42,14 @@ def _commands() -> dict[str, ModuleType]:
         if info.name.startswith("cmd_"):
             mod = importlib.import_module(f"bsdf_instrument.cli.{info.name}")
             found[mod.NAME] = mod
-    return dict(sorted(found.items()))
+    rank = {name: i for i, name in enumerate(ORDER)}
+    return dict(sorted(found.items(), key=lambda kv: (rank.get(kv[0], len(ORDER)), kv[0])))
+
+
+#: ``--help`` lists the commands in the order of work: check the files, run, resume, look at the
+#: results; then the instrument tools and the twin's studies (a command not named here: last)
+ORDER = ("sequence", "run", "resume", "report", "export", "instruments", "emulate", "validate",
+         "budget", "soak")
 
 
 def build_parser() -> argparse.ArgumentParser:

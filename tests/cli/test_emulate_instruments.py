@@ -46,11 +46,17 @@ def test_emulate_prints_addresses_and_instruments_identifies_every_one(tmp_path:
             [sys.executable, "-m", "bsdf_instrument.cli.main", "instruments", "--bench",
              str(bench), "--json"], capture_output=True, text=True, timeout=120,
         )
-        assert out.returncode == 0, out.stdout + out.stderr
+        # every one answers; the tracker (not initialised) and the robot (powered off) are not
+        # ready yet, which `run` sets up itself: exit 4 with a hint each (issue 14)
+        assert out.returncode == 4, out.stdout + out.stderr
         report = json.loads(out.stdout)
         rows = {r["role"]: r for r in report["instruments"]}
         assert set(rows) == set(addresses)
         assert all(r["ok"] and r["identity"] for r in rows.values()), rows
+        assert {role for role, r in rows.items() if not r["status_ok"]} == {"tracker", "robot"}
+        assert "initialises it" in rows["tracker"]["hint"]
+        assert "powers it on" in rows["robot"]["hint"]
+        assert "hint" not in rows["stage"]
         assert "Leica" in rows["tracker"]["identity"] or "AT" in rows["tracker"]["identity"]
         assert "KEITHLEY" in rows["radiometer"]["identity"].upper()
     finally:

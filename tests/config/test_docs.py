@@ -25,7 +25,17 @@ def test_worked_examples_load(tmp_path: Path) -> None:
     assert b.name == "lab-bench" and len(b.instruments) == 4 and b.geometry is not None
     (tmp_path / "demo.yaml").write_text(seq_text)
     s = load_sequence(tmp_path / "demo.yaml")
-    assert s.phases[1].fields.shape == (6, 4) and s.phases[2].fields.shape == (32, 4)
+    assert s.phases[1].fields.shape == (6, 4) and s.phases[2].fields.shape == (28, 4)
+
+
+def test_worked_sequence_passes_sequence_check(tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 14: the example had θi = θs = 0 (α = 0), which `sequence check` refuses."""
+    from bsdf_instrument.cli.main import main
+
+    (tmp_path / "demo.yaml").write_text(_blocks()[1])
+    assert main(["sequence", "check", str(tmp_path / "demo.yaml")]) == 0, capsys.readouterr()
+    assert ": ok" in capsys.readouterr().out
 
 
 def test_quoted_error_messages_are_real(tmp_path: Path) -> None:
