@@ -49,7 +49,7 @@ def test_run_on_a_finished_run_suggests_what_works(demo_run, cli) -> None:  # ty
     # before: "continue it with `bsdf-bench resume ...`", which refuses a finished run
     run_dir = demo_run[0]
     rc, _, err = cli("run", "demo", "--out", run_dir)
-    assert rc == 2 and "holds a finished run" in err and "resume" not in err
+    assert rc == 2 and "holds a finished run" in err and "bsdf-bench resume" not in err
     assert f"bsdf-bench report {run_dir}" in err
     rc, _, err = cli("resume", run_dir)
     assert rc == 2 and "already finished" in err and "--out NEW_FOLDER" in err

@@ -58,7 +58,8 @@ def test_resume_of_a_finished_run_is_refused(tmp_path: Path, cli) -> None:
     rc, _, err = cli("resume", run_dir)
     assert rc == 2 and "already finished" in err
     rc, _, err = cli("run", DEMO, "--out", run_dir)
-    assert rc == 2 and "already holds a run" in err
+    # a finished run: not "resume it" (refused above) but what works (issue 14)
+    assert rc == 2 and "already holds a finished run" in err and "bsdf-bench resume" not in err
 
 
 class _FakeSeq:
