@@ -237,7 +237,8 @@ def _guarded_twin(limits: SafetyLimits):  # type: ignore[no-untyped-def]
     robot.power_on()
     logged: list[tuple[str, dict]] = []
     log = SimpleNamespace(info=lambda e, **kw: logged.append((e, kw)),
-                          warning=lambda e, **kw: logged.append((e, kw)))
+                          warning=lambda e, **kw: logged.append((e, kw)),
+                          debug=lambda e, **kw: None)
     ctx = SimpleNamespace(characterisation=None, instruments={"robot": robot},
                           instrument=lambda role: robot, checkpoint=lambda: None, log=log,
                           bench=SimpleNamespace(safety_limits=limits, geometry=None,
