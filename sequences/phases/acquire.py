@@ -371,7 +371,7 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
     twin = ctx.twin
     # per-field values as Python floats once: indexing numpy arrays per point costs more
     angles, betas = fields.tolist(), plan.beta.tolist()
-    controls, rel_angles = control.tolist(), rel_angle.tolist()
+    controls, rel_angles, d_angles = control.tolist(), rel_angle.tolist(), d_angle.tolist()
     bar = ctx.progress(phase.key, len(fields), len(done))
     bar.set_forecast(forecast, ctx.clock.monotonic,
                      "twin time" if twin is not None else "bench time")
@@ -384,7 +384,8 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
         ctx.log.info("acquisition_moves_verified", moves=int(visit.size), clear=verified)
     try:
         _acquire_points(ctx, phase, plan, visit, source, samples, omega, angles, betas,
-                        controls, rel_angles, bar, loop=loop, sigma_t=control0, charac=charac)
+                        controls, rel_angles, d_angles, bar, loop=loop, sigma_t=control0,
+                        charac=charac)
     finally:
         if guard is not None:
             guard.plan = None
@@ -399,15 +400,19 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
 def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np.ndarray,
                     source: SourceReference, samples: int, omega: float, angles: list[Any],
                     betas: list[float], controls: list[float], rel_angles: list[float],
-                    bar: Any, *, loop: closed_loop.LoopSettings | None = None,
-                    sigma_t: float = 0.0, charac: float = 0.0) -> None:
+                    d_angles: list[float], bar: Any, *,
+                    loop: closed_loop.LoopSettings | None = None, sigma_t: float = 0.0,
+                    charac: float = 0.0) -> None:
     """Per field in visiting order: move (command k of the guard's verified plan), with
     ``loop`` measure S3 and correct until within its tolerance (the point's control error is
     then the loop's posterior estimate, per component scatter ``sigma_t``), read, BSDF and its
     1σ, store, log. The source reference is renewed between points when it is due. The stored
     orientation error is about the true S0 axes: the control error and S0's own fit σ (the
-    BSDF's angle term has the latter in the characterisation error already)."""
+    BSDF's angle term has the latter in the characterisation error already). The angle term
+    of u(BSDF) follows the measured profile (:class:`ProfileSlope`)."""
     from bsdf_instrument.store import PointRecord
+
+    slopes = ProfileSlope()
 
     char = ctx.characterisation
     s0_sigma = 0.0 if char is None else float(char.s0_orientation_sigma_rad)
@@ -423,8 +428,9 @@ def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
             if loop is not None:  # measure S3, correct until within tolerance
                 res = closed_loop.settle(ctx, plan, i, loop, sigma_t=sigma_t)
                 control_i = res.estimate_rad
-                rel_angles[i] = float(lambertian_relative_error(
-                    th_i, th_s, angle_error(control_i, charac), angle_error(control_i, charac)))
+                d_angles[i] = float(angle_error(control_i, charac))
+                rel_angles[i] = float(lambertian_relative_error(th_i, th_s, d_angles[i],
+                                                                d_angles[i]))
                 cl = ctx.summary["closed_loop"]
                 cl["fields"] += 1
                 cl["within"] += int(res.within)
@@ -440,7 +446,9 @@ def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
             s_scat = mean - ref["s_dark"]
             s_scat_std = math.hypot(sem, ref["s_dark_std"])
             value, std = bsdf_uncertainty(s_scat, s_scat_std, ref["s_src"], source.s_src_std(),
-                                          omega, th_i, rel_angles[i])
+                                          omega, th_i, 0.0)
+            rel = slopes.relative_error(angles[i], float(value), d_angles[i], rel_angles[i])
+            std = math.hypot(float(std), abs(float(value)) * rel)
             true = ctx.observe("point_measured", field_index=i).get("true_bsdf")
             rec = PointRecord(
                 phase=phase.key, field_index=i, theta_i=th_i, phi_i=ph_i, theta_s=th_s,
@@ -460,6 +468,35 @@ def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
                           true_bsdf=true, beta_deg=math.degrees(beta), readings=n)
         ctx.summary["points"][phase.key] += 1
         bar.advance()
+
+
+#: the widest θs step (rad) over which a measured neighbour still gives the local slope
+SLOPE_SPAN_RAD = math.radians(10.0)
+
+
+class ProfileSlope:
+    """The angle term of u(BSDF) from the *measured* profile: the relative BSDF change per rad
+    of θs between a point and the last point measured on its series (same θi, φi, φs; the
+    motion order sweeps a series by β, so that neighbour was usually just measured), within
+    :data:`SLOPE_SPAN_RAD`. With that slope s and the point's angle error dθ the term is
+    √((tan θi·dθ)² + 2·(s·dθ)²): the cos θi of eq. 1, the θs slope, and as much again for θi (a
+    lobe that moves with the incidence; a Lambertian sample has s = 0 and keeps the cos θi term
+    alone). A point with no measured neighbour yet takes the paper's eq. 5 (``fallback``)."""
+
+    def __init__(self) -> None:
+        self.last: dict[tuple[float, float, float], tuple[float, float]] = {}
+
+    def relative_error(self, field: list[float], value: float, d_angle: float,
+                       fallback: float) -> float:
+        th_i, ph_i, th_s, ph_s = field
+        key = (th_i, ph_i, ph_s)
+        prev = self.last.get(key)
+        if value > 0:
+            self.last[key] = (th_s, math.log(value))
+        if prev is None or value <= 0 or not 1e-9 < abs(th_s - prev[0]) <= SLOPE_SPAN_RAD:
+            return fallback
+        slope = (math.log(value) - prev[1]) / (th_s - prev[0])
+        return math.hypot(math.tan(th_i) * d_angle, math.sqrt(2.0) * slope * d_angle)
 
 
 def compare_with_truth(points: list[Any]) -> dict[str, Any] | None:

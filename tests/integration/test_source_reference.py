@@ -88,3 +88,23 @@ def test_the_drift_term_grows_with_the_time_since_the_reference(
     clock.t = 3600.0 + 900.0
     assert src.s_src_std() == pytest.approx(
         math.hypot(1e-6, (1 + 2e-4) * src.rate * 900 / math.sqrt(3)))
+
+
+def test_the_angle_term_follows_the_measured_profile() -> None:
+    """u(BSDF)'s angle term: the paper's eq. 5 until a neighbour on the series is measured,
+    then the measured θs slope (a flat, Lambertian profile keeps only the cos θi term)."""
+    rad = math.radians
+    d = 20 * math.pi / 180 / 3600
+    flat, lobe = acquire.ProfileSlope(), acquire.ProfileSlope()
+    first = [rad(40), 0.0, rad(30), rad(180)]
+    assert flat.relative_error(first, 0.3, d, fallback=0.123) == 0.123
+    assert lobe.relative_error(first, 0.3, d, fallback=0.123) == 0.123
+    nxt = [rad(40), 0.0, rad(35), rad(180)]
+    assert flat.relative_error(nxt, 0.3, d, 0.123) == pytest.approx(math.tan(rad(40)) * d)
+    slope = math.log(0.6 / 0.3) / rad(5)
+    assert lobe.relative_error(nxt, 0.6, d, 0.123) == pytest.approx(
+        math.hypot(math.tan(rad(40)) * d, math.sqrt(2) * slope * d))
+    other_series = [rad(40), 0.0, rad(40), rad(90)]  # another φs: no neighbour yet
+    assert flat.relative_error(other_series, 0.3, d, 0.5) == 0.5
+    far = [rad(40), 0.0, rad(60), rad(180)]  # 25° from the last one: not local
+    assert flat.relative_error(far, 0.3, d, 0.5) == 0.5
