@@ -35,7 +35,7 @@ import tempfile
 import threading
 import time
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -136,23 +136,34 @@ def _injector(rates: Mapping[str, float], seed: int) -> FaultInjector:
     return FaultInjector({k: v for k, v in rates.items() if k != "sigkill"}, seed=seed)
 
 
-def run_child(run_dir: Path, sequence: str, bench: str | None, seed: int,
-              rates: Mapping[str, float], kill_at: int, mode: str, *, resume: bool = False
-              ) -> int:
-    """Start ``sequence`` (or resume ``run_dir``) in a child process that kills itself at store
-    transaction ``kill_at`` (``mode``); returns its exit status (−9 when it was killed)."""
-    cmd = [sys.executable, "-m", "sequences.soak", "child", str(run_dir), sequence,
-           "--seed", str(seed), "--rates", json.dumps(dict(rates)), "--kill-at", str(kill_at),
-           "--mode", mode] + (["--resume"] if resume else [])
-    if bench:
-        cmd += ["--bench", bench]
+#: runs ``child_main(ARGS)`` in a separate process: (exit status, −9 when killed; its stderr)
+Launch = Callable[[list[str]], tuple[int, str]]
+
+
+def launch_python(args: list[str]) -> tuple[int, str]:
+    """``python -m sequences.soak child ARGS`` in a new interpreter (the default launch)."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(
         [str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])])}
-    proc = subprocess.run(cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL,
-                          stderr=subprocess.PIPE, timeout=300, check=False)
-    if proc.returncode not in (0, 1, 3, -signal.SIGKILL):
-        raise RuntimeError(f"soak child failed ({proc.returncode}): {proc.stderr.decode()[-2000:]}")
-    return proc.returncode
+    proc = subprocess.run([sys.executable, "-m", "sequences.soak", "child", *args], cwd=REPO,
+                          env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                          timeout=300, check=False)
+    return proc.returncode, proc.stderr.decode(errors="replace")
+
+
+def run_child(run_dir: Path, sequence: str, bench: str | None, seed: int,
+              rates: Mapping[str, float], kill_at: int, mode: str, *, resume: bool = False,
+              launch: Launch = launch_python) -> int:
+    """Start ``sequence`` (or resume ``run_dir``) in a child process that kills itself at store
+    transaction ``kill_at`` (``mode``); returns its exit status (−9 when it was killed).
+    ``launch`` starts the process (tests fork theirs from a warm interpreter)."""
+    args = [str(run_dir), sequence, "--seed", str(seed), "--rates", json.dumps(dict(rates)),
+            "--kill-at", str(kill_at), "--mode", mode] + (["--resume"] if resume else [])
+    if bench:
+        args += ["--bench", bench]
+    rc, stderr = launch(args)
+    if rc not in (0, 1, 3, -signal.SIGKILL):
+        raise RuntimeError(f"soak child failed ({rc}): {stderr[-2000:]}")
+    return rc
 
 
 def install_kill_hook(kill_at: int, mode: str, seed: int) -> None:
@@ -228,7 +239,8 @@ def _status(run_dir: Path) -> str | None:
 
 
 def run_once(k: int, workdir: Path, *, sequence: str, bench: str | None, seed: int,
-             rates: Mapping[str, float], max_resumes: int) -> tuple[str | None, int, bool]:
+             rates: Mapping[str, float], max_resumes: int, launch: Launch = launch_python
+             ) -> tuple[str | None, int, bool]:
     """Run ``k`` with its faults, resumed until finished: (final status, resumes, killed)."""
     from sequences.runner import execute, prepare_new
 
@@ -237,7 +249,7 @@ def run_once(k: int, workdir: Path, *, sequence: str, bench: str | None, seed: i
     killed = False
     if rng.random() < rates.get("sigkill", 0.0):
         rc = run_child(run_dir, sequence, bench, seed, rates, rng.randint(2, KILL_SPAN),
-                       rng.choice(KILL_MODES))
+                       rng.choice(KILL_MODES), launch=launch)
         killed = rc == -signal.SIGKILL
     else:
         execute(prepare_new(sequence, bench, run_dir, seed=seed,
@@ -341,8 +353,9 @@ def tally(result: SoakResult, run_dir: Path, status: str | None, killed: bool) -
 
 def soak(runs: int = 20, *, rates: Mapping[str, float] | None = None, seed: int = 0,
          sequence: str = "demo", bench: str | None = None, workdir: str | Path | None = None,
-         max_resumes: int = 10) -> SoakResult:
-    """Run ``sequence`` ``runs`` times with random faults; the figures of all the runs."""
+         max_resumes: int = 10, launch: Launch = launch_python) -> SoakResult:
+    """Run ``sequence`` ``runs`` times with random faults; the figures of all the runs
+    (``launch``: how the SIGKILLed runs' child processes start)."""
     rates = dict(DEFAULT_RATES if rates is None else rates)
     start = time.monotonic()
     result = SoakResult()
@@ -353,7 +366,7 @@ def soak(runs: int = 20, *, rates: Mapping[str, float] | None = None, seed: int 
             run_seed = seed * 100_003 + k
             status, resumes, killed = run_once(k, base, sequence=sequence, bench=bench,
                                                seed=run_seed, rates=rates,
-                                               max_resumes=max_resumes)
+                                               max_resumes=max_resumes, launch=launch)
             result.resumes += resumes
             tally(result, base / f"run-{k:03d}", status, killed)
     result.elapsed_s = time.monotonic() - start

@@ -8,6 +8,8 @@ import pytest
 
 from sequences import runner
 
+REPO = Path(__file__).resolve().parents[2]
+
 
 @pytest.fixture
 def cli(capsys: pytest.CaptureFixture[str]):  # type: ignore[no-untyped-def]
@@ -45,3 +47,38 @@ def calibrated(tmp_path_factory: pytest.TempPathFactory) -> Path:
                              console=None)
     assert outcome.state == "finished"
     return out
+
+
+@pytest.fixture(scope="module")
+def warm(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
+    """A warm interpreter that forks the module's child processes (see :mod:`.warm`)."""
+    import os
+
+    from .warm import Warm, child_env
+
+    if not hasattr(os, "fork"):
+        pytest.skip("needs os.fork")
+    server = Warm(tmp_path_factory.mktemp("warm"), REPO, child_env(REPO))
+    yield server
+    server.close()
+
+
+@pytest.fixture
+def killed_run(warm):  # type: ignore[no-untyped-def]
+    """``make(run_dir)``: a demo run (seed 4) SIGKILLed just after its 26th store transaction,
+    a few points in: its latest data is in run.sqlite-wal. Returns the points it stored."""
+    import signal
+
+    from sequences.soak import run_child
+
+    from .helpers import db_points
+
+    def make(run_dir: Path) -> int:
+        rc = run_child(run_dir, "demo", None, 4, {}, 26, "after_commit", launch=warm.soak_child)
+        assert rc == -signal.SIGKILL
+        assert (run_dir / "run.sqlite-wal").exists()
+        stored = db_points(run_dir)[0]
+        assert 0 < stored < 16  # the demo's 16 fields
+        return stored
+
+    return make

@@ -4,15 +4,16 @@ the same folder — or a run that ``resume`` accepts.
 
 Two campaigns, both with real SIGKILLs of a child process: deterministic kill points (an audit
 hook kills the child at its k-th file-system operation of the creation, for every k), and
-seeded random delays after the folder (or its temporary name) appears."""
+seeded random delays after the folder (or its temporary name) appears. The children are forked
+by a warm interpreter (:mod:`.warm`): separate processes, really killed, without paying the
+project's imports for each."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import random
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -22,7 +23,8 @@ from bsdf_instrument.config import load_bench, load_sequence
 from bsdf_instrument.store import RunStore
 from sequences.runner import bench_file, prepare_resume, read_metadata, sequence_file
 
-REPO = Path(__file__).resolve().parents[2]
+from .warm import Done, Warm
+
 #: random-delay kills per test run; ATOMIC_KILLS=100 for a longer campaign
 KILLS = int(os.environ.get("ATOMIC_KILLS", "8"))
 
@@ -54,14 +56,12 @@ sys.stdout.write(f"{seen}\n")
 """
 
 
-def _env() -> dict[str, str]:
-    return {**os.environ, "PYTHONPATH": os.pathsep.join(
-        [str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])])}
+#: ``bsdf-bench ARGS`` (``python -m bsdf_instrument.cli.main ARGS``) in a warm child
+_RUN = "import sys; from bsdf_instrument.cli.main import main; raise SystemExit(main(sys.argv[1:]))"
 
 
-def _create_child(run_dir: Path, kill_at: int) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-c", _CHILD, str(run_dir), str(kill_at)], cwd=REPO,
-                          env=_env(), capture_output=True, text=True, timeout=120, check=False)
+def _create_child(warm: Warm, run_dir: Path, kill_at: int) -> Done:
+    return warm.run(_CHILD, str(run_dir), str(kill_at))
 
 
 def assert_nothing_or_resumable(run_dir: Path) -> str:
@@ -81,8 +81,8 @@ def assert_nothing_or_resumable(run_dir: Path) -> str:
     return "resumable"
 
 
-def test_kill_at_every_file_operation_of_the_creation(tmp_path: Path) -> None:
-    count = _create_child(tmp_path / "count", 0)
+def test_kill_at_every_file_operation_of_the_creation(tmp_path: Path, warm: Warm) -> None:
+    count = _create_child(warm, tmp_path / "count", 0)
     assert count.returncode == 0, count.stderr[-2000:]
     total = int(count.stdout.split()[-1])
     assert total >= 5, total  # the hook sees the creation's file operations
@@ -90,7 +90,7 @@ def test_kill_at_every_file_operation_of_the_creation(tmp_path: Path) -> None:
     for k in range(1, total + 1):
         run_dir = tmp_path / f"k{k}" / "run"
         run_dir.parent.mkdir()
-        done = _create_child(run_dir, k)
+        done = _create_child(warm, run_dir, k)
         assert done.returncode == -signal.SIGKILL, (k, done.returncode, done.stderr[-2000:])
         seen[assert_nothing_or_resumable(run_dir)] += 1
         leftovers = [p.name for p in run_dir.parent.iterdir() if p.name != "run"]
@@ -98,34 +98,34 @@ def test_kill_at_every_file_operation_of_the_creation(tmp_path: Path) -> None:
     assert seen["nothing"] > 0 and seen["resumable"] > 0, seen
 
 
-def _kill_run_after_folder_appears(parent: Path, rng: random.Random) -> float:
+def _kill_run_after_folder_appears(warm: Warm, parent: Path, rng: random.Random) -> float:
     """Start ``bsdf-bench run demo --out parent/run``; SIGKILL it a random 0-90 ms after
     anything appears in ``parent`` (every other kill within 0-5 ms: the creation takes a few
     ms on a fast disk). Returns the delay (s)."""
-    proc = subprocess.Popen([sys.executable, "-m", "bsdf_instrument.cli.main", "run", "demo",
-                             "--out", str(parent / "run"), "--quiet"], cwd=REPO, env=_env(),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    child = warm.start(_RUN, "run", "demo", "--out", str(parent / "run"), "--quiet")
     delay = rng.uniform(0.0, 0.005) if rng.random() < 0.5 else rng.uniform(0.0, 0.09)
     try:
         deadline = time.monotonic() + 120
         while not any(parent.iterdir()):
-            assert proc.poll() is None, "the run ended before its folder appeared"
+            assert child.alive(), "the run ended before its folder appeared"
             assert time.monotonic() < deadline, "the run folder never appeared"
             time.sleep(0.0005)
         time.sleep(delay)
     finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=60)
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(child.pid, signal.SIGKILL)
+        done = child.wait()
+    assert done.returncode == -signal.SIGKILL, "the run ended before it was killed"
     return delay
 
 
 @pytest.mark.slow
-def test_run_killed_as_its_folder_appears(tmp_path: Path) -> None:
+def test_run_killed_as_its_folder_appears(tmp_path: Path, warm: Warm) -> None:
     rng = random.Random(10)
     for k in range(KILLS):
         parent = tmp_path / f"p{k}"
         parent.mkdir()
-        delay = _kill_run_after_folder_appears(parent, rng)
+        delay = _kill_run_after_folder_appears(warm, parent, rng)
         state = assert_nothing_or_resumable(parent / "run")
         assert state in ("nothing", "resumable"), (k, delay)
 

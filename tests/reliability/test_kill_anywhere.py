@@ -1,6 +1,7 @@
 """SIGKILL at random store transactions — inside a transaction (before its COMMIT), during the
 COMMIT, just after it — of a run and of its resume, many times: the resumed runs lose and
-duplicate nothing and ``PRAGMA integrity_check`` stays ``ok``."""
+duplicate nothing and ``PRAGMA integrity_check`` stays ``ok``. The killed processes are forked
+by a warm interpreter (:mod:`.warm`), which saves each the project's imports."""
 
 from __future__ import annotations
 
@@ -43,13 +44,14 @@ def _check_run(run_dir: Path, finished: bool) -> None:
 
 @pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="needs SIGKILL")
 @pytest.mark.slow
-def test_killed_anywhere_then_resumed_loses_and_duplicates_nothing(tmp_path: Path) -> None:
+def test_killed_anywhere_then_resumed_loses_and_duplicates_nothing(tmp_path: Path, warm) -> None:
     rng = random.Random(2026)
     killed = {m: 0 for m in KILL_MODES}
     for k in range(KILLS):
         run_dir = tmp_path / f"run-{k}"
         mode = KILL_MODES[k % len(KILL_MODES)]
-        rc = run_child(run_dir, "demo", None, 100 + k, {}, rng.randint(2, 35), mode)
+        rc = run_child(run_dir, "demo", None, 100 + k, {}, rng.randint(2, 35), mode,
+                       launch=warm.soak_child)
         assert rc in (0, -signal.SIGKILL)
         killed[mode] += rc == -signal.SIGKILL
         _check_run(run_dir, finished=rc == 0)
@@ -57,7 +59,7 @@ def test_killed_anywhere_then_resumed_loses_and_duplicates_nothing(tmp_path: Pat
             continue
         if k % 2:  # kill the resume too, at another instant
             rc2 = run_child(run_dir, "demo", None, 100 + k, {}, rng.randint(2, 30),
-                            rng.choice(KILL_MODES), resume=True)
+                            rng.choice(KILL_MODES), resume=True, launch=warm.soak_child)
             assert rc2 in (0, -signal.SIGKILL)
             _check_run(run_dir, finished=rc2 == 0)
         if _status(run_dir) != "finished":

@@ -15,7 +15,6 @@ from __future__ import annotations
 import csv
 import os
 import shutil
-import signal
 import stat
 from collections.abc import Iterator
 from pathlib import Path
@@ -24,7 +23,6 @@ import pytest
 
 from bsdf_instrument.store import RunStore
 from sequences.runner import execute, prepare_new, prepare_resume
-from sequences.soak import run_child
 
 from .helpers import db_points
 from .mounts import remount, tmpfs
@@ -35,16 +33,6 @@ DEMO_FIELDS = 16
 def _finished_run(run_dir: Path) -> Path:
     assert execute(prepare_new("demo", None, run_dir, seed=3), console=None).state == "finished"
     return run_dir
-
-
-def _killed_run(run_dir: Path) -> int:
-    """A demo run SIGKILLed after a few points: its latest data is in run.sqlite-wal."""
-    rc = run_child(run_dir, "demo", None, 4, {}, 26, "after_commit")
-    assert rc == -signal.SIGKILL
-    assert (run_dir / "run.sqlite-wal").exists()
-    stored = db_points(run_dir)[0]
-    assert 0 < stored < DEMO_FIELDS
-    return stored
 
 
 def _chmod_tree(root: Path, writable: bool) -> None:
@@ -95,10 +83,11 @@ def _rows(path: Path) -> int:
 
 
 @pytest.mark.slow
-def test_export_report_resume_of_read_only_runs(media: _ReadOnly, tmp_path: Path, cli) -> None:
+def test_export_report_resume_of_read_only_runs(media: _ReadOnly, tmp_path: Path, cli,
+        killed_run) -> None:
     done = _finished_run(media.root / "done")
     killed = media.root / "killed"
-    stored = _killed_run(killed)
+    stored = killed_run(killed)
     media.freeze()
     out = tmp_path / "out"
     out.mkdir()
@@ -127,11 +116,11 @@ def test_export_report_resume_of_read_only_runs(media: _ReadOnly, tmp_path: Path
     media.thaw()
 
 
-def test_resume_of_a_read_only_folder_says_so(tmp_path: Path, cli,
+def test_resume_of_a_read_only_folder_says_so(killed_run, tmp_path: Path, cli,
                                               monkeypatch: pytest.MonkeyPatch) -> None:
     """Portable: the folder reported not writable (EROFS/EACCES) by ``os.access``."""
     run_dir = tmp_path / "killed"
-    _killed_run(run_dir)
+    killed_run(run_dir)
     real_access = os.access
 
     def access(path: object, mode: int, *a: object, **k: object) -> bool:
@@ -151,9 +140,9 @@ def _copy_without_wal(src: Path, dst: Path) -> None:
     shutil.copytree(src, dst, ignore=shutil.ignore_patterns("*-wal", "*-shm", ".lock"))
 
 
-def test_a_store_copied_without_its_wal_says_so(tmp_path: Path, cli) -> None:
+def test_a_store_copied_without_its_wal_says_so(killed_run, tmp_path: Path, cli) -> None:
     killed = tmp_path / "killed"
-    _killed_run(killed)
+    killed_run(killed)
     copy = tmp_path / "copy"
     _copy_without_wal(killed, copy)
     for command in (("export", copy, "--output", tmp_path / "x.csv"), ("report", copy),
@@ -174,11 +163,11 @@ def test_a_cleanly_closed_store_needs_no_wal(tmp_path: Path, cli) -> None:
     assert _rows(tmp_path / "x.csv") == DEMO_FIELDS
 
 
-def test_a_reader_closing_a_killed_run_leaves_it_complete(tmp_path: Path, cli) -> None:
+def test_a_reader_closing_a_killed_run_leaves_it_complete(killed_run, tmp_path: Path, cli) -> None:
     """A reader that is the killed run's last connection (SQLite then merges and deletes its
     WAL) must not make the run look like a copy that lost its WAL."""
     killed = tmp_path / "killed"
-    stored = _killed_run(killed)
+    stored = killed_run(killed)
     RunStore.open(killed).close()  # a reader, as `soak` or `status` would open it
     assert not (killed / "run.sqlite-wal").exists()  # merged into run.sqlite
     rc, _out, err = cli("export", killed, "--output", tmp_path / "x.csv")

@@ -14,26 +14,12 @@ from __future__ import annotations
 import contextlib
 import json
 import shutil
-import signal
 import sqlite3
 from pathlib import Path
 
 import pytest
 
-from sequences.soak import run_child
-
-from .helpers import db_points
-
 DEMO_FIELDS = 16
-
-
-def _killed_run(run_dir: Path) -> int:
-    rc = run_child(run_dir, "demo", None, 4, {}, 26, "after_commit")
-    assert rc == -signal.SIGKILL
-    assert (run_dir / "run.sqlite-wal").exists()
-    stored = db_points(run_dir)[0]
-    assert 0 < stored < DEMO_FIELDS
-    return stored
 
 
 def _points(run_dir: Path) -> tuple[int, int]:
@@ -62,9 +48,10 @@ def _one_line(rc: int, err: str) -> str:
     return lines[0]
 
 
-def test_a_wal_merged_by_a_tool_is_resumed_by_the_documented_route(tmp_path: Path, cli) -> None:
+def test_a_wal_merged_by_a_tool_is_resumed_by_the_documented_route(tmp_path: Path, cli,
+        killed_run) -> None:
     run = tmp_path / "killed"
-    stored = _killed_run(run)
+    stored = killed_run(run)
     _merge_with_a_tool(run)
     assert _points(run)[0] == stored  # nothing lost: all of it is in run.sqlite now
     line = _one_line(*cli("resume", run, "--quiet")[::2])
@@ -81,10 +68,10 @@ def test_a_wal_merged_by_a_tool_is_resumed_by_the_documented_route(tmp_path: Pat
 
 
 @pytest.mark.parametrize("with_log", [True, False])
-def test_a_copy_without_its_wal_is_refused_even_with_wal_merged(tmp_path: Path, cli,
+def test_a_copy_without_its_wal_is_refused_even_with_wal_merged(killed_run, tmp_path: Path, cli,
                                                                 with_log: bool) -> None:
     run = tmp_path / "killed"
-    _killed_run(run)
+    killed_run(run)
     copy = tmp_path / "copy"
     ignore = ["*-wal", "*-shm", ".lock"] + ([] if with_log else ["log.jsonl"])
     shutil.copytree(run, copy, ignore=shutil.ignore_patterns(*ignore))
@@ -101,12 +88,12 @@ def test_a_copy_without_its_wal_is_refused_even_with_wal_merged(tmp_path: Path, 
 
 
 def test_a_copy_without_its_wal_stays_refused_after_a_read_only_reader_made_an_empty_one(
-        tmp_path: Path, cli) -> None:
+        killed_run, tmp_path: Path, cli) -> None:
     """A ``mode=ro`` SQLite reader on a copy of run.sqlite creates an empty ``-wal``; that is
     not the run's WAL (a live one always holds at least its 32-byte header: ``mark_in_use``
     checkpoints with RESTART, never truncating it), so the copy is still refused."""
     run = tmp_path / "killed"
-    _killed_run(run)
+    killed_run(run)
     assert (run / "run.sqlite-wal").stat().st_size >= 32
     copy = tmp_path / "copy"
     shutil.copytree(run, copy, ignore=shutil.ignore_patterns("*-wal", "*-shm", ".lock"))
