@@ -23,7 +23,7 @@ from bsdf_instrument.config import load_bench, load_sequence
 from bsdf_instrument.store import RunStore
 from sequences.runner import bench_file, prepare_resume, read_metadata, sequence_file
 
-from .warm import Done, Warm
+from .warm import CLI, Done, Warm
 
 #: random-delay kills per test run; ATOMIC_KILLS=100 for a longer campaign
 KILLS = int(os.environ.get("ATOMIC_KILLS", "8"))
@@ -56,8 +56,6 @@ sys.stdout.write(f"{seen}\n")
 """
 
 
-#: ``bsdf-bench ARGS`` (``python -m bsdf_instrument.cli.main ARGS``) in a warm child
-_RUN = "import sys; from bsdf_instrument.cli.main import main; raise SystemExit(main(sys.argv[1:]))"
 
 
 def _create_child(warm: Warm, run_dir: Path, kill_at: int) -> Done:
@@ -102,7 +100,7 @@ def _kill_run_after_folder_appears(warm: Warm, parent: Path, rng: random.Random)
     """Start ``bsdf-bench run demo --out parent/run``; SIGKILL it a random 0-90 ms after
     anything appears in ``parent`` (every other kill within 0-5 ms: the creation takes a few
     ms on a fast disk). Returns the delay (s)."""
-    child = warm.start(_RUN, "run", "demo", "--out", str(parent / "run"), "--quiet")
+    child = warm.start(CLI, "run", "demo", "--out", str(parent / "run"), "--quiet")
     delay = rng.uniform(0.0, 0.005) if rng.random() < 0.5 else rng.uniform(0.0, 0.09)
     try:
         deadline = time.monotonic() + 120

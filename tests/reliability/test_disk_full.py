@@ -12,8 +12,6 @@ import errno
 import json
 import os
 import sqlite3
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -25,8 +23,8 @@ from sequences.runner import execute, prepare_new, prepare_resume
 
 from .helpers import db_points
 from .mounts import remount, tmpfs
+from .warm import Warm
 
-REPO = Path(__file__).resolve().parents[2]
 DEMO_FIELDS = 16
 
 
@@ -206,21 +204,13 @@ def test_log_file_full_alone_the_run_goes_on_logging_to_stderr(
     assert (run_dir / "log.jsonl").read_text() == ""  # nothing half-written
 
 
-def _cli(*args: object) -> subprocess.CompletedProcess[str]:
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
-        [str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])])}
-    return subprocess.run([sys.executable, "-m", "bsdf_instrument.cli.main",
-                           *map(str, args)], cwd=REPO, env=env, capture_output=True, text=True,
-                          timeout=300, check=False)
-
-
 @pytest.mark.slow
-def test_full_bsdf_on_a_500k_tmpfs(tmp_path: Path) -> None:
+def test_full_bsdf_on_a_500k_tmpfs(tmp_path: Path, warm: Warm) -> None:
     """The issue's reproduction: ``run full-bsdf --out M/run`` on a 500 KiB tmpfs, then resume
     after the tmpfs is grown (space freed)."""
     with tmpfs(tmp_path / "m", "500k") as mount:
         run_dir = mount / "run"
-        done = _cli("run", "full-bsdf", "--out", run_dir, "--quiet")
+        done = warm.cli("run", "full-bsdf", "--out", run_dir, "--quiet")  # its own process
         assert done.returncode == 1, done.stderr[-3000:]
         assert "Traceback" not in done.stderr, done.stderr[-3000:]
         errors = [line for line in done.stdout.splitlines() if "error:" in line]
@@ -233,7 +223,7 @@ def test_full_bsdf_on_a_500k_tmpfs(tmp_path: Path) -> None:
         assert ended["state"] == "faulted"
         assert sorted(ended["safed"]) == ["radiometer", "robot", "stage", "tracker"]
         remount(mount, "size=50m")
-        again = _cli("resume", run_dir, "--quiet")
+        again = warm.cli("resume", run_dir, "--quiet")
         assert again.returncode == 0, again.stderr[-3000:]
         assert "280/280 points" in again.stdout
         assert db_points(run_dir) == (280, 280)
@@ -242,13 +232,14 @@ def test_full_bsdf_on_a_500k_tmpfs(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("size", ["60k", "120k", "300k"])
 def test_a_disk_full_while_the_run_folder_is_created_leaves_nothing(tmp_path: Path,
-                                                                    size: str) -> None:
+                                                                    size: str, warm: Warm
+                                                                    ) -> None:
     """Too little room for the run folder itself (the database's schema, the mark that it is in
     use, its files): one line, exit 2, no traceback, nothing left on the disk (review of issue
     10, gap 4: a raw ``database or disk is full`` traceback, and at 120k a renamed run folder
     without .lock or log.jsonl)."""
     with tmpfs(tmp_path / "m", size) as mount:
-        done = _cli("run", "full-bsdf", "--out", mount / "run", "--quiet")
+        done = warm.cli("run", "full-bsdf", "--out", mount / "run", "--quiet")
         assert "Traceback" not in done.stderr, done.stderr[-3000:]
         assert done.returncode == 2, done.stderr[-3000:]
         lines = done.stderr.strip().splitlines()

@@ -38,8 +38,27 @@ def test_cli_soak_json_has_the_figures(cli, tmp_path: Path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run-000", "run-001", "run-002"]
 
 
-@pytest.mark.slow
+#: rates at which each kind of fault occurs in a few demo runs (~270 instrument calls each)
+FEW_RUNS_RATES = {"beam_break": 0.03, "protective_stop": 0.02, "overflow": 0.05, "drop": 0.005,
+                  "slow": 0.01, "sigkill": 0.5}
+
+
+def test_soak_few_runs_every_fault_kind(tmp_path: Path, warm) -> None:
+    """The figures of :func:`test_soak_twenty_runs_every_fault_kind` on 6 runs at higher rates
+    (the SIGKILLed children forked warm): every kind injected, nothing lost or duplicated."""
+    result = soak(6, rates=FEW_RUNS_RATES, seed=1, workdir=tmp_path, launch=warm.soak_child)
+    d = result.to_dict()
+    _assert_sound(d, 6)
+    assert result.ok and d["runs_completed"] == 6
+    assert d["points_stored"] == d["points_expected"] == 16 * 6
+    kinds = {"beam_break", "protective_stop", "overflow", "connection", "timeout", "sigkill"}
+    assert kinds <= set(d["faults_injected"]), d["faults_injected"]
+
+
+@pytest.mark.soak
 def test_soak_twenty_runs_every_fault_kind(tmp_path: Path) -> None:
+    """The long soak at the default rates, children started as ``bsdf-bench soak`` starts them
+    (``-m soak``)."""
     result = soak(SOAK_RUNS, seed=1, workdir=tmp_path)
     d = result.to_dict()
     _assert_sound(d, SOAK_RUNS)

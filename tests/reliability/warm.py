@@ -64,6 +64,8 @@ exec(compile(sys.argv.pop(0), "<warm child>", "exec"), {"__name__": "__main__"})
 """
 
 
+#: ``bsdf-bench ARGS`` as ``python -m bsdf_instrument.cli.main ARGS`` runs it
+CLI = "import sys; from bsdf_instrument.cli.main import main; raise SystemExit(main(sys.argv[1:]))"
 _SOAK_CHILD = ("import sys; from sequences.soak import child_main; "
                "raise SystemExit(child_main(sys.argv[1:]))")
 
@@ -131,6 +133,10 @@ class Warm:
     def run(self, code: str, *argv: str) -> Done:
         """Run ``code`` in a child to its end (or its death)."""
         return self.start(code, *argv).wait()
+
+    def cli(self, *args: object) -> Done:
+        """``bsdf-bench ARGS`` (``python -m bsdf_instrument.cli.main``) in a child."""
+        return self.run(CLI, *map(str, args))
 
     def soak_child(self, args: list[str]) -> tuple[int, str]:
         """A :data:`sequences.soak.Launch`: ``python -m sequences.soak child ARGS``, forked."""
