@@ -3,7 +3,7 @@
 A back end (real, pyvisa-sim, emulator or twin) subclasses one role and implements its abstract
 methods. Everything crossing these interfaces is SI: metres, radians, amperes, seconds. Values are
 frozen dataclasses. Every back end of a role passes the same conformance suite
-(``tests/conformance/``).
+(``drivers/conformance/``, shipped with the package).
 
 The common base :class:`Instrument` gives ``connect`` / ``close`` / ``identify`` / ``status`` and
 context-manager use. Drivers serialise access to the wire with one lock per instrument.

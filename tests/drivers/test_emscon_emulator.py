@@ -13,9 +13,9 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
-from conformance.tracker import TrackerConformance
 
 from drivers.clock import SYSTEM_CLOCK, ManualClock
+from drivers.conformance.tracker import TrackerConformance
 from drivers.errors import (
     BeamBroken,
     InstrumentFault,

@@ -10,9 +10,9 @@ from typing import Any
 
 import pytest
 import pyvisa
-from conformance.stage import StageConformance
 
 from drivers.clock import SYSTEM_CLOCK, ManualClock
+from drivers.conformance.stage import StageConformance
 from drivers.errors import (
     InstrumentFault,
     InstrumentTimeout,

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import pyvisa
-from conformance.radiometer import RadiometerConformance
 
 from drivers.clock import SYSTEM_CLOCK, ManualClock
+from drivers.conformance.radiometer import RadiometerConformance
 from drivers.errors import (
     InstrumentFault,
     InstrumentTimeout,

@@ -5,8 +5,8 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import pytest
-from conformance.robot import RobotConformance
 
+from drivers.conformance.robot import RobotConformance
 from drivers.universal_robots import URRobot
 from sim.emulators.ur import UREmulator, make_robot_emulator
 

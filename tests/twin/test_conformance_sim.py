@@ -6,12 +6,12 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
-from conformance.radiometer import RadiometerConformance
-from conformance.robot import RobotConformance
-from conformance.stage import StageConformance
-from conformance.tracker import TrackerConformance
 
 from drivers.clock import ManualClock
+from drivers.conformance.radiometer import RadiometerConformance
+from drivers.conformance.robot import RobotConformance
+from drivers.conformance.stage import StageConformance
+from drivers.conformance.tracker import TrackerConformance
 from drivers.registry import DriverContext, create
 from sim.twin.physics import Twin
 from sim.twin.profile import shipped_profiles
