@@ -29,9 +29,10 @@ def cli(capsys: pytest.CaptureFixture[str]):  # type: ignore[no-untyped-def]
     return run
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def finished_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A finished demo run on the twin (seed 1), once per test module; copy it to change it."""
+    """A finished demo run on the twin (seed 1), once per session (per xdist worker): the tests
+    only read it; copy it to change it."""
     from bsdf_instrument.cli.main import main
 
     out = tmp_path_factory.mktemp("finished") / "run"
@@ -39,9 +40,10 @@ def finished_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def calibrated(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A calibrate-only run on the twin (config 1, seed 1): a table within the bound."""
+    """A calibrate-only run on the twin (config 1, seed 1): a table within the bound, once per
+    session; the tests only read or lend it (copy it to change it)."""
     out = tmp_path_factory.mktemp("cal") / "cal1"
     outcome = runner.execute(runner.prepare_new("calibrate-only", None, out, seed=1),
                              console=None)
@@ -49,9 +51,10 @@ def calibrated(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def warm(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
-    """A warm interpreter that forks the module's child processes (see :mod:`.warm`)."""
+    """A warm interpreter that forks the tests' child processes, one per session (per xdist
+    worker), one child at a time (see :mod:`.warm`)."""
     import os
 
     from .warm import Warm, child_env

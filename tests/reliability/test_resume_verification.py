@@ -327,19 +327,17 @@ HOLD = ("import sys; from bsdf_instrument.store import RunLock; "
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="flock is POSIX")
-def test_deleting_the_lock_file_does_not_let_a_second_process_in(tmp_path: Path) -> None:
+def test_deleting_the_lock_file_does_not_let_a_second_process_in(tmp_path: Path, warm) -> None:
     run_dir = _killed_run(tmp_path)
     holder = subprocess.Popen([sys.executable, "-c", HOLD, str(run_dir)], cwd=REPO,
                               stdin=subprocess.PIPE, stdout=subprocess.PIPE)
     try:
         assert holder.stdout is not None and holder.stdout.readline().strip() == b"locked"
         (run_dir / LOCK_FILE).unlink()
-        other = subprocess.run([sys.executable, "-m", "bsdf_instrument.cli.main", "resume",
-                                str(run_dir), "--quiet"], cwd=REPO, capture_output=True,
-                               timeout=120)
-        assert other.returncode == 2, other.stderr.decode()
-        assert (f"another bsdf-bench process (pid {holder.pid}) is driving this run".encode()
-                in other.stderr), other.stderr.decode()
+        other = warm.cli("resume", run_dir, "--quiet")  # a third process
+        assert other.returncode == 2, other.stderr
+        assert (f"another bsdf-bench process (pid {holder.pid}) is driving this run"
+                in other.stderr), other.stderr
         with pytest.raises(ConfigurationError, match=f"pid {holder.pid}"):
             RunLock(run_dir)
     finally:

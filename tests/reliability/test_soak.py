@@ -56,10 +56,10 @@ def test_soak_few_runs_every_fault_kind(tmp_path: Path, warm) -> None:
 
 
 @pytest.mark.soak
-def test_soak_twenty_runs_every_fault_kind(tmp_path: Path) -> None:
-    """The long soak at the default rates, children started as ``bsdf-bench soak`` starts them
-    (``-m soak``)."""
-    result = soak(SOAK_RUNS, seed=1, workdir=tmp_path)
+def test_soak_twenty_runs_every_fault_kind(tmp_path: Path, warm) -> None:
+    """The long soak at the default rates (``-m soak``); the SIGKILLed children forked warm
+    (the CLI test above SIGKILLs a child started as ``bsdf-bench soak`` starts it)."""
+    result = soak(SOAK_RUNS, seed=1, workdir=tmp_path, launch=warm.soak_child)
     d = result.to_dict()
     _assert_sound(d, SOAK_RUNS)
     assert result.ok and d["runs_completed"] == SOAK_RUNS
