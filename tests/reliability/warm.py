@@ -11,8 +11,10 @@ imports are shared; the server runs nothing of the project itself. POSIX only (`
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -95,17 +97,19 @@ class Child:
 
     def wait(self) -> Done:
         rc = self._server._reply("rc")
-        self._server._busy = False
+        self._server._busy = None
         return Done(rc, self._out.read_text(errors="replace"),
                     self._err.read_text(errors="replace"))
 
 
 class Warm:
-    """One warm interpreter forking the children of a test module, one child at a time."""
+    """One warm interpreter forking the tests' children, one child at a time (a child a test
+    left running is killed when the next one starts)."""
 
     def __init__(self, workdir: Path, cwd: Path, env: dict[str, str],
                  modules: tuple[str, ...] = RUN_MODULES) -> None:
-        self._dir, self._cwd, self._n, self._busy = workdir, cwd, 0, False
+        self._dir, self._cwd, self._n = workdir, cwd, 0
+        self._busy: int | None = None  # the pid of the child not yet waited for
         self._proc = subprocess.Popen([sys.executable, "-c", _SERVER, json.dumps(modules)],
                                       cwd=cwd, env=env, stdin=subprocess.PIPE,
                                       stdout=subprocess.PIPE, text=True)
@@ -119,7 +123,11 @@ class Warm:
 
     def start(self, code: str, *argv: str) -> Child:
         """Fork a child that runs ``code`` as ``python -c code argv...`` would."""
-        assert not self._busy, "one child at a time"
+        if self._busy is not None:  # a test ended without waiting for its child: end it
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self._busy, signal.SIGKILL)
+            self._reply("rc")
+            self._busy = None
         assert self._proc.stdin is not None
         self._n += 1
         out, err = self._dir / f"child-{self._n}.out", self._dir / f"child-{self._n}.err"
@@ -127,8 +135,9 @@ class Warm:
                "stderr": str(err)}
         self._proc.stdin.write(json.dumps(req) + "\n")
         self._proc.stdin.flush()
-        self._busy = True
-        return Child(self, self._reply("pid"), out, err)
+        pid = self._reply("pid")
+        self._busy = pid
+        return Child(self, pid, out, err)
 
     def run(self, code: str, *argv: str) -> Done:
         """Run ``code`` in a child to its end (or its death)."""
