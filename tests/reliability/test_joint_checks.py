@@ -91,11 +91,14 @@ def test_the_good_fields_alone_pass(tmp_path: Path, cli) -> None:
 @pytest.mark.parametrize("name", ["demo", "calibrate-only", "full-bsdf"])
 def test_shipped_sequences_pass_the_joint_checks_on_the_shipped_twin_benches(cli, name: str,
                                                                              bench: str) -> None:
-    """The shipped benches as they are (``limits.joints`` enabled on the twin's UR10e)."""
+    """The shipped benches as they are (``limits.joints`` enabled on the twin's UR10e): clean,
+    every limit configured (the joint-space margins included), and the joint margins kept.
+    (Also test_limits_wired's check that the shipped sequences are clean: one dry run each.)"""
     assert load_bench(runner.bench_file(bench)).safety_limits.joints is not None
     rc, out, _ = cli("run", name, "--bench", bench, "--dry-run", "--json")
     report = json.loads(out)
-    assert rc == 0, report["violations"][:2]
+    assert rc == 0 and report["ok"], (bench, name, report["violations"][:2])
+    assert report["unchecked"] == []
     assert report["margins"]["singularity_wrist"] > 0.5  # |sin q5| ≥ 0.6 on every path
     assert report["margins"]["joint_limit"] > 0
 

@@ -84,14 +84,8 @@ def test_the_run_is_refused_before_anything_is_connected(crafted, tmp_path: Path
     assert not (tmp_path / "run").exists()  # no run folder, no instrument built
 
 
-def test_shipped_sequences_are_clean_on_both_twin_benches(cli) -> None:
-    for bench in ("csl-config1", "csl-config2"):
-        for seq in ("demo", "full-bsdf", "calibrate-only"):
-            rc, out, _ = cli("run", seq, "--bench", bench, "--dry-run", "--json")
-            report = json.loads(out)
-            assert rc == 0 and report["ok"], (bench, seq, report["violations"][:2])
-            # every limit is configured on the twin, the joint-space margins included
-            assert report["unchecked"] == []
+# the shipped sequences are clean on both twin benches, every limit configured: one dry run
+# each in test_joint_checks.test_shipped_sequences_pass_the_joint_checks_on_the_shipped_twin_benches
 
 
 def test_limits_errors_name_file_line_and_field(tmp_path: Path) -> None:
