@@ -18,7 +18,12 @@ phases:
         phi_i_deg: [0]
         theta_s_deg: [15, 40, 60, 75]
         phi_s_deg: [90, 135, 180]
-      tolerance_arcsec: 20
+      # geodesic, compared with each corrected try: on this grid (out-of-plane φs, θi up to 70)
+      # a corrected move lands at ~20" geodesic RMS (the robot's non-repeatable error, 6 twin
+      # seeds x 48 fields), so a 20" tolerance was missed by 3 tries on several fields of every
+      # run; 35" (1.75x that RMS) is missed by all 3 tries on < 0.1 % of fields, and the kept
+      # correction is as good (what it leaves is the repeatability, whatever the stop)
+      tolerance_arcsec: 35
       max_iterations: 3
       smr_samples: 2
   - acquire:

@@ -11,6 +11,12 @@ the *verification* row of each field, the last record of the iteration history
 (``"verification": true``), the table's ``kept_errors_s0_rad`` and the summary's
 ``orientation_after_arcsec``, which acquire takes as its control error.
 
+A field warns ``calibration_tolerance_not_reached`` when none of its tries came within the
+tolerance (the loop ran out of iterations): the best try's geodesic error, the number compared
+with the tolerance, comes first in the message. The re-measured error is not compared: it is a
+fresh move, so it carries the robot's non-repeatable error (~13″ geodesic on the twin) whatever
+the correction, and exceeds a 20″ tolerance on about 7 % of fields that did reach it.
+
 The table is stored in the run with every iteration and carries what it was made for (bench
 config hash, the characterisation), so a later run can reuse it and refuse a stale one
 (:mod:`sequences.phases.calibration_source`).
@@ -46,6 +52,14 @@ from sequences.phases.context import PhaseRef, RunContext
 
 #: RMS over components and fields (the paper's Table 2 statistic), arcsec: one definition
 rms_arcsec = component_rms_arcsec
+
+#: the head of the warning of a field whose tries all ended beyond ``tolerance_arcsec``: the
+#: tolerance is the loop's stopping criterion, compared with each try's geodesic error, so the
+#: warning shows the best try (the number compared) and, apart, the kept correction re-measured
+#: (a fresh move: the robot's non-repeatable error again, which may be above the tolerance even
+#: when a try was within it, and is reported in the summary, not warned about)
+TOLERANCE_NOT_REACHED = ("calibration tolerance not reached (geodesic error of the best try "
+                         "above the tolerance)")
 
 
 def summarise(ctx: RunContext, iterations: list[dict[str, Any]], table: CompensationTable
@@ -230,11 +244,12 @@ def _calibrate_fields(ctx: RunContext, phase: PhaseRef, char: Any, geometry: Any
                              samples)[0]
                 check["verification"] = True
                 steps.store(ctx, phase, "verify", str(i), check)
-                if check["error_arcsec"] > tol:
+                if best_err > tol:  # the loop's own criterion: no try within tolerance
                     ctx.log.warning("calibration_tolerance_not_reached",
-                                    error_arcsec=check["error_arcsec"],
-                                    selected_error_arcsec=best_err / ARCSEC,
-                                    tolerance_arcsec=tol / ARCSEC, iterations=max_it)
+                                    message=TOLERANCE_NOT_REACHED,
+                                    best_error_arcsec=best_err / ARCSEC,
+                                    tolerance_arcsec=tol / ARCSEC, corrections=len(rows) - 1,
+                                    remeasured_error_arcsec=check["error_arcsec"])
                 bar.advance()
             verified.append(check)
 
