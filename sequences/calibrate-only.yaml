@@ -16,6 +16,6 @@ phases:
         phi_i_deg: [0]
         theta_s_deg: [20, 40, 55, 70]
         phi_s_deg: [180]
-      tolerance_arcsec: 20           # about 1.5x the robot's non-repeatable error (|3 components|)
+      tolerance_arcsec: 35           # geodesic: ~1.6x the ~21" RMS a corrected move lands at
       max_iterations: 3
       smr_samples: 2

@@ -19,7 +19,9 @@ phases:
         - [45, 0, 45, 180]
         - [70, 0, 10, 180]
         - [70, 0, 70, 180]
-      tolerance_arcsec: 20           # geodesic; the twin robot repeats to ~13" (|3 components|, 1σ)
+      tolerance_arcsec: 35           # geodesic, per try: a corrected move lands at ~21" RMS on
+                                     # the twin (its non-repeatable error), so 20" was missed by
+                                     # all 3 tries on ~12 % of fields; 35" on none of 240
       max_iterations: 3              # a third try when a move lands on the repeatability tail
   - acquire:
       grid:

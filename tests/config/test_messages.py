@@ -68,10 +68,10 @@ def test_yes_for_a_boolean_gets_a_hint(tmp_path: Path) -> None:
 
 def test_tolerance_below_the_tracker_resolution_names_the_likely_unit(tmp_path: Path) -> None:
     # before: accepted, then 15 warnings "calibration_tolerance_not_reached"
-    msg = _refused(tmp_path, "tolerance_arcsec: 20 ", "tolerance_arcsec: 0.005 ")
+    msg = _refused(tmp_path, "tolerance_arcsec: 35 ", "tolerance_arcsec: 0.005 ")
     assert "tolerance_arcsec: 0.005 arcsec is below what the tracker resolves" in msg
     assert "was it in degrees? 0.005° = 18″: write 18" in msg
-    tiny = _refused(tmp_path, "tolerance_arcsec: 20 ", "tolerance_arcsec: 1e-6 ")
+    tiny = _refused(tmp_path, "tolerance_arcsec: 35 ", "tolerance_arcsec: 1e-6 ")
     assert f"write at least {MIN_ORIENTATION_TOLERANCE_ARCSEC:g}" in tiny
 
 

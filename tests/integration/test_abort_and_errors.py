@@ -64,7 +64,7 @@ def test_abort_during_a_move_safes_robot_and_stage_and_keeps_the_data(tmp_path: 
 
 @pytest.mark.parametrize(("text", "field"), [
     (DEMO.read_text().replace("samples: 10 ", "sampels: 10 "), "sampels"),
-    (DEMO.read_text().replace("tolerance_arcsec: 20", "tolerance_arcsec: -5"),
+    (DEMO.read_text().replace("tolerance_arcsec: 35", "tolerance_arcsec: -5"),
      "tolerance_arcsec"),
     (DEMO.read_text().replace("theta_i_deg: [0, 30, 45, 70]", "theta_i_deg: [0, 30, 95]"),
      "theta_i_deg"),
