@@ -134,6 +134,31 @@ def _park_steps(lines: _Lines, ref: Any) -> list[str]:
             f"{where} (source reference, β = 0 deg)"]
 
 
+def excluded_text(spec: Any) -> str | None:
+    """What a phase's ``exclude:`` regions dropped, in words (None without regions):
+    ``9 of 30 fields excluded: retro-reflection cone 6° (detector shadow) 4, specular cone 1°
+    2, range θs 40..50° (cable) 3``; the one text of ``sequence check`` and ``--dry-run``."""
+    excluded = getattr(spec, "excluded", ())
+    if not excluded:
+        return None
+    total = sum(e.count for e in excluded)
+    return (f"{total} of {spec.n_listed} fields excluded: "
+            + ", ".join(f"{e.label} {e.count}" for e in excluded))
+
+
+def exclusion_notes(sequence: Any) -> list[str]:
+    """Per phase with ``exclude:`` regions, ``file:line: phases[i] kind: <excluded_text>`` at
+    the line of its ``exclude:``."""
+    lines = _Lines(sequence)
+    out = []
+    for spec in sequence.phases:
+        text = excluded_text(spec)
+        if text is not None:
+            where = lines.at(("phases", spec.index, spec.kind, "exclude"))
+            out.append(f"{where}: phases[{spec.index}] {spec.kind}: {text}")
+    return out
+
+
 def reused_table(ref: Any, sequence: Any = None) -> tuple[str, CompensationTable] | None:
     """(run folder, table) when acquire phase ``ref`` names another run's calibration; one
     that cannot be read is refused at the ``calibration`` line of ``sequence``."""
@@ -363,6 +388,7 @@ def preflight(bench: Any, sequence: Any, characterisation: Characterisation | No
     if nominal:
         notes.append("nominal characterisation: each move is checked again at run time with the "
                      "measured one")
+    notes.extend(exclusion_notes(sequence))
     return check_and_report(limits, char, counts, chunks, early, nominal=nominal,
                             beta_start=0.0, notes=notes,
                             arm=getattr(bench, "arm", None))

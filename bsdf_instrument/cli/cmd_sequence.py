@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
         print(schema_text(), end="")
         return 0
     from bsdf_instrument.config import load_bench, load_sequence
-    from sequences.preflight import refuse_violations, run_preflight
+    from sequences.preflight import excluded_text, refuse_violations, run_preflight
     from sequences.runner import bench_file, sequence_file
 
     seq_path = sequence_file(args.sequence)
@@ -44,5 +44,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"sequence {sequence.name!r} on bench {bench.name!r}: ok")
     for spec in sequence.phases:
         n = "" if spec.fields is None else f", {len(spec.fields)} fields"
-        print(f"  {getattr(spec, 'label', spec.kind)}{n}")
+        excluded = excluded_text(spec)
+        print(f"  {getattr(spec, 'label', spec.kind)}{n}"
+              + ("" if excluded is None else f" ({excluded})"))
     return 0

@@ -677,6 +677,14 @@ def _check_fields_or_grid(v: dict[str, Any], path: PathKey, ctx: Context) -> Non
                         if "fields" in v else ""), None)
 
 
+def _check_calibrate_fields(v: dict[str, Any], path: PathKey, ctx: Context) -> None:
+    _check_fields_or_grid(v, path, ctx)
+    if v.get("fields") == "auto" and "exclude" in v:
+        raise ctx.error((*path, "exclude"), "`fields: auto` places the fields on the next "
+                        "acquire phase's, which its own exclude regions already drop", None,
+                        hint="move the exclude to that acquire phase")
+
+
 GRID = Struct({
     "theta_i_deg": _axis(_THETA, "incidence polar angles θi", required=True),
     "phi_i_deg": _axis(_PHI, "incidence azimuths φi", default=[0.0]),
@@ -684,6 +692,50 @@ GRID = Struct({
     "phi_s_deg": _axis(_PHI, "scatter azimuths φs", default=[180.0]),
 }, note="each axis a list, a number or {start, stop, step}; expanded as the cartesian "
         "product θi (outermost), φi, θs, φs (innermost)")
+
+def _check_region_range(v: dict[str, Any], path: PathKey, ctx: Context) -> None:
+    """A ``range`` region names at least one interval, each [lo, hi] with lo ≤ hi (φ: less
+    than a turn apart, modulo 360°)."""
+    given = [k for k in ("theta_i_deg", "phi_i_deg", "theta_s_deg", "phi_s_deg") if k in v]
+    if not given:
+        raise ctx.error(path, "a range region needs at least one interval (theta_i_deg, "
+                        "phi_i_deg, theta_s_deg, phi_s_deg)", v,
+                        hint="e.g. `- range: {name: cable, phi_s_deg: [100, 110]}`")
+    for key in given:
+        lo, hi = v[key]
+        if hi < lo:
+            hint = (f"an interval across 0 is written [{lo - 360:g}, {hi:g}]"
+                    if key.startswith("phi") else f"write [{hi:g}, {lo:g}]")
+            raise ctx.error((*path, key), f"the interval [{lo:g}, {hi:g}] has its end below its "
+                            "start", [lo, hi], hint=hint)
+        if key.startswith("phi") and hi - lo >= 360:
+            raise ctx.error((*path, key), f"the interval [{lo:g}, {hi:g}] spans a whole turn or "
+                            "more (every azimuth)", [lo, hi],
+                            hint="leave the azimuth out to mean every azimuth")
+
+
+def _cone(about: str) -> Struct:
+    return Struct({
+        "half_angle_deg": Field(Num("deg", 0, 90, lo_open=True), "the cone's half-angle "
+                                f"about the {about}", True),
+        "name": Field(Text(), "what the region is, in the preflight's count"),
+    })
+
+
+_INTERVAL = "[lo, hi] deg: fields with the angle in it (both ends included)"
+EXCLUDE = Field(ListOf(Tagged({
+    "retro": _cone("retro-reflection (θs, φs) = (θi, φi), where the detector shadows the "
+                   "incident beam"),
+    "specular": _cone("specular direction (θs, φs) = (θi, φi + 180)"),
+    "range": Struct({
+        "theta_i_deg": Field(ListOf(Num("deg", 0, 90), 2, 2), "θi " + _INTERVAL),
+        "phi_i_deg": Field(ListOf(_PHI, 2, 2), "φi " + _INTERVAL + ", modulo 360"),
+        "theta_s_deg": Field(ListOf(Num("deg", 0, 90), 2, 2), "θs " + _INTERVAL),
+        "phi_s_deg": Field(ListOf(_PHI, 2, 2), "φs " + _INTERVAL + ", modulo 360"),
+        "name": Field(Text(), "what the region is, in the preflight's count"),
+    }, check=_check_region_range, note="a field inside every interval given is dropped"),
+}, "region"), 1), "regions whose fields are dropped before planning (docs/files.md, "
+   "Excluding fields); the preflight reports each region's count")
 
 _FIELD = Tuple((_THETA, _PHI, _THETA, _PHI), ("θi", "φi", "θs", "φs"), "deg")
 _FIELDS = Field(ListOf(_FIELD, 1), "explicit fields [θi, φi, θs, φs] in degrees "
@@ -714,6 +766,7 @@ SEQUENCE = Struct({
             "count": Field(Num("", 1, 100_000, integer=True), "with fields: auto, how many",
                            default=24),
             "grid": Field(GRID, "field grid"),
+            "exclude": EXCLUDE,
             "tolerance_arcsec": Field(Tolerance(),
                                       "stop iterating below this orientation error (geodesic "
                                       "angle of R_actual·R_desired⁻¹)", default=20.0),
@@ -721,10 +774,11 @@ SEQUENCE = Struct({
                                     default=3),
             "smr_samples": Field(Num("", 1, 1000, integer=True), "tracker shots per SMR",
                                  default=1),
-        }, check=_check_fields_or_grid),
+        }, check=_check_calibrate_fields),
         "acquire": Struct({
             "fields": _FIELDS,
             "grid": Field(GRID, "field grid"),
+            "exclude": EXCLUDE,
             "samples": Field(Num("", 1, 100_000, integer=True), "radiometer readings per point",
                              default=5),
             "nplc": Field(Num("PLC", 0.01, 60), "radiometer integration time", default=1.0),

@@ -8,6 +8,13 @@ order. A ``{start, stop, step}`` axis is start, start+step, ... up to stop inclu
 included when it lies within 1e-9·step of a step, and is then exactly stop: no value of a range
 lies beyond its stop, so none beyond the bounds the schema checked stop against); its values
 are rounded to the decimals of start and step (0.1 + 2 × 0.1 is 0.3).
+
+A phase's ``exclude:`` regions (:func:`exclude_fields`) then drop fields before anything is
+planned: a cone of half-angle ``half_angle_deg`` about the retro-reflection direction (the
+scatter direction equal to the incidence direction, where the detector shadows the incident
+beam) or the specular direction, or a named ``range`` of angle intervals. The fields kept keep
+their expansion order and are numbered 0, 1, ... (the ``field_index`` of points and steps), the
+same on resume (the run's copy of the file is expanded and excluded the same way).
 """
 
 from __future__ import annotations
@@ -28,6 +35,20 @@ from .yamlio import load_file
 
 MAX_FIELDS = 1_000_000
 _AXES = ("theta_i_deg", "phi_i_deg", "theta_s_deg", "phi_s_deg")
+#: a field on a region's boundary (a cone's half-angle, an interval's end) is inside it: the
+#: angles are compared with this slack (deg) for the round-off of the trigonometry
+REGION_SLACK_DEG = 1e-9
+
+
+@dataclass(frozen=True)
+class Excluded:
+    """What one ``exclude:`` region of a phase dropped: ``label`` in words (``retro-reflection
+    cone 6° (detector shadow)``), ``count`` fields (a field inside several regions counts for
+    the first), ``index`` its position in the list."""
+
+    label: str
+    count: int
+    index: int
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,6 +62,10 @@ class PhaseSpec:
     fields: NDArray[np.float64] | None
     label: str
     index: int
+    #: per ``exclude:`` region, what it dropped from the phase's fields (``fields`` is without)
+    excluded: tuple[Excluded, ...] = ()
+    #: the phase's fields before the exclusions (0 without fields)
+    n_listed: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,16 +127,97 @@ def phase_labels(kinds: list[str]) -> list[str]:
     return labels
 
 
+def _unit(theta_deg: NDArray[np.float64], phi_deg: NDArray[np.float64]
+          ) -> NDArray[np.float64]:
+    t, p = np.radians(theta_deg), np.radians(phi_deg)
+    return np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], axis=-1)
+
+
+def _angle_deg(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The angle between unit vectors, row by row (atan2: exact near 0 and 180°)."""
+    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1),
+                                 np.sum(a * b, axis=-1)))
+
+
+def region_label(kind: str, body: dict[str, Any]) -> str:
+    """A region in words, for the preflight's count: ``retro-reflection cone 6° (detector
+    shadow)``, ``range θs 60..80°, φs 100..110° (cable)``."""
+    if kind in ("retro", "specular"):
+        what = "retro-reflection" if kind == "retro" else "specular"
+        text = f"{what} cone {body['half_angle_deg']:g}°"
+    else:
+        names = {"theta_i_deg": "θi", "phi_i_deg": "φi", "theta_s_deg": "θs", "phi_s_deg": "φs"}
+        text = "range " + ", ".join(f"{names[k]} {body[k][0]:g}..{body[k][1]:g}°"
+                                    for k in _AXES if k in body)
+    return f"{text} ({body['name']})" if body.get("name") else text
+
+
+def region_mask(kind: str, body: dict[str, Any], fields_deg: NDArray[np.float64]
+                ) -> NDArray[np.bool_]:
+    """Which fields (N, 4) deg [θi, φi, θs, φs] lie in one ``exclude:`` region.
+
+    ``retro``: the scatter direction (θs, φs) within ``half_angle_deg`` of the incidence
+    direction (θi, φi), the retro-reflection; ``specular``: within it of (θi, φi + 180°).
+    ``range``: every interval given holds the field's angle (θ: lo ≤ θ ≤ hi; φ modulo 360°:
+    [-30, 30] holds 350)."""
+    f = np.asarray(fields_deg, float).reshape(-1, 4)
+    if kind in ("retro", "specular"):
+        towards = _unit(f[:, 0], f[:, 1] + (180.0 if kind == "specular" else 0.0))
+        angle = _angle_deg(_unit(f[:, 2], f[:, 3]), towards)
+        return angle <= float(body["half_angle_deg"]) + REGION_SLACK_DEG
+    inside = np.ones(len(f), bool)
+    for col, key in enumerate(_AXES):
+        if key not in body:
+            continue
+        lo, hi = (float(v) for v in body[key])
+        if key.startswith("phi"):
+            inside &= np.mod(f[:, col] - lo + REGION_SLACK_DEG, 360.0) <= hi - lo + 2 * \
+                REGION_SLACK_DEG
+        else:
+            inside &= (f[:, col] >= lo - REGION_SLACK_DEG) & (f[:, col] <= hi + REGION_SLACK_DEG)
+    return inside
+
+
+def exclude_fields(fields_deg: NDArray[np.float64], regions: list[dict[str, Any]]
+                   ) -> tuple[NDArray[np.float64], tuple[Excluded, ...]]:
+    """``fields_deg`` (N, 4) without the fields inside any of ``regions`` (validated
+    ``exclude:`` entries), in their order, and what each region dropped."""
+    f = np.asarray(fields_deg, float).reshape(-1, 4)
+    keep = np.ones(len(f), bool)
+    out = []
+    for i, entry in enumerate(regions):
+        (kind, body), = entry.items()
+        hit = region_mask(kind, body, f) & keep
+        out.append(Excluded(region_label(kind, body), int(hit.sum()), i))
+        keep &= ~hit
+    return f[keep], tuple(out)
+
+
+def phase_fields_deg(params: dict[str, Any]
+                     ) -> tuple[NDArray[np.float64] | None, tuple[Excluded, ...], int]:
+    """A validated phase's fields (N, 4) in degrees exactly as the file gives them, its grid
+    expanded and its ``exclude:`` regions dropped; what each region dropped; the count before.
+    None for a phase without fields (characterise, ``fields: auto``)."""
+    if "grid" in params:
+        listed = expand_grid(params["grid"])
+    elif isinstance(params.get("fields"), list):
+        listed = np.asarray(params["fields"], float).reshape(-1, 4)
+    else:
+        return None, (), 0
+    kept, excluded = exclude_fields(listed, params.get("exclude") or [])
+    return kept, excluded, len(listed)
+
+
 def commanded_fields_deg(data: dict[str, Any]) -> dict[str, NDArray[np.float64]]:
     """Per phase label, the fields ``(N, 4)`` [θi, φi, θs, φs] in degrees exactly as the
-    validated sequence ``data`` gives them (grids expanded; ``fields: auto`` left out)."""
+    validated sequence ``data`` gives them (grids expanded, exclusions dropped, as
+    :func:`load_sequence` numbers them; ``fields: auto`` left out)."""
     entries = [next(iter(e.items())) for e in data.get("phases", [])]
     out: dict[str, NDArray[np.float64]] = {}
     for label, (_, params) in zip(phase_labels([k for k, _ in entries]), entries, strict=True):
-        if "grid" in params:
-            out[label] = expand_grid(params["grid"])
-        elif isinstance(params.get("fields"), list):
-            out[label] = np.asarray(params["fields"], float).reshape(-1, 4)
+        fields, _, _ = phase_fields_deg(params)
+        if fields is not None:
+            out[label] = fields
     return out
 
 
@@ -130,23 +236,26 @@ def load_sequence(path: str | Path, *, relative_to: str | Path | None = None) ->
     for i, entry in enumerate(data["phases"]):
         (kind, params), = entry.items()
         label = labels[i]
-        fields = None
         if "grid" in params:
             sizes = [expand_axis(params["grid"][k]).size for k in _AXES]
             if int(np.prod(sizes, dtype=float)) > MAX_FIELDS:
                 raise ctx.error(("phases", i, kind, "grid"),
                                 f"the grid has {int(np.prod(sizes, dtype=float))} fields, more "
                                 f"than {MAX_FIELDS}", sizes, hint="use coarser steps")
-            fields = np.radians(expand_grid(params["grid"]))
-        elif params.get("fields") == "auto":
-            fields = None  # placed on the next acquire's fields below
-        elif "fields" in params:
-            fields = np.radians(np.asarray(params["fields"], float).reshape(-1, 4))
+        # fields: auto is None here, placed on the next acquire's fields below
+        deg, excluded, n_listed = phase_fields_deg(params)
+        if deg is not None and n_listed and not len(deg):
+            raise ctx.error(("phases", i, kind, "exclude"), f"the exclude regions drop all "
+                            f"{n_listed} fields of this {kind} phase ("
+                            + ", ".join(f"{e.label} {e.count}" for e in excluded) + ")",
+                            [e.label for e in excluded],
+                            hint="narrow the regions, or widen the grid")
+        fields = None if deg is None else np.radians(deg)
         cal = params.get("calibration")
         if isinstance(cal, str) and cal not in ("this", "none"):
             q = Path(cal)
             params["calibration"] = str(q if q.is_absolute() else (folder / q))
-        phases.append(PhaseSpec(kind, params, fields, label, i))
+        phases.append(PhaseSpec(kind, params, fields, label, i, excluded, n_listed))
     phases = _place_auto_fields(phases, ctx)
     _check_phase_order(phases, ctx)
     canonical = json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=True)

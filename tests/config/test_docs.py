@@ -18,7 +18,7 @@ def _blocks() -> list[str]:
 
 
 def test_worked_examples_load(tmp_path: Path) -> None:
-    bench_text, seq_text = _blocks()
+    bench_text, seq_text = _blocks()[:2]
     (tmp_path / "lab-common.yaml").write_text("name: common\nvisa_library: '@py'\n")
     (tmp_path / "lab.yaml").write_text(bench_text)
     b = load_bench(tmp_path / "lab.yaml")
@@ -39,7 +39,7 @@ def test_worked_sequence_passes_sequence_check(tmp_path: Path,
 
 
 def test_quoted_error_messages_are_real(tmp_path: Path) -> None:
-    bench_text, seq_text = _blocks()
+    bench_text, seq_text = _blocks()[:2]
     text = DOC.read_text()
     (tmp_path / "lab-common.yaml").write_text("name: common\n")
     (tmp_path / "lab.yaml").write_text(bench_text.replace("focal_length_m", "focal_lenght_m"))
