@@ -111,31 +111,121 @@ def commanded_angles_deg(store: RunStore, points: list[PointRecord]
     return out
 
 
+def _csv_rows(store: RunStore, points: list[PointRecord], run: str | None = None
+              ) -> list[list[object]]:
+    d = 180.0 / math.pi
+    commanded = commanded_angles_deg(store, points)
+    rows: list[list[object]] = []
+    for p in points:
+        given = commanded.get((p.phase, p.field_index))
+        angles = ([_fmt(v) for v in given] if given is not None else
+                  [_fmt(a, d) for a in (p.theta_i, p.phi_i, p.theta_s, p.phi_s)])
+        rows.append([*(() if run is None else (run,)), p.phase, p.field_index, *angles,
+                     _fmt(p.bsdf), _fmt(p.bsdf_std), _fmt(p.beta, d), _fmt(p.s_scat),
+                     _fmt(p.s_scat_std), _fmt(p.s_src), _fmt(p.s_dark),
+                     _fmt(p.orientation_error, 1 / _ARCSEC), _fmt(p.true_bsdf), _fmt(p.time),
+                     *(_fmt(q, d) for q in (p.joints or (None,) * 6))])
+    return rows
+
+
 def export_csv(store: RunStore, path: str | Path | None = None, *, phase: str | None = "acquire",
                within_run: bool = False) -> Path:
     """One row per point, angles in degrees (see :data:`CSV_COLUMNS`). Returns the path.
 
     ``path`` None → ``<run>/exports/points.csv``; ``within_run=True`` → ``path`` is relative to
-    the run folder and may not leave it; otherwise any path the caller gives.
+    the run folder and may not leave it; otherwise any path the caller gives. ``phase``
+    :data:`ALL_PHASES` → every acquire phase of the run (:func:`merged_points`).
     """
     out, inside = _output(store, path, "points.csv" if phase is None else f"{phase}.csv",
                           within_run)
-    d = 180.0 / math.pi
-    points = store.points(phase)
-    commanded = commanded_angles_deg(store, points)
+    points = (merged_points([store])[0][1] if phase == ALL_PHASES else store.points(phase))
     f = io.StringIO(newline="")
     w = csv.writer(f)
     w.writerow(CSV_COLUMNS)
-    for p in points:
-        given = commanded.get((p.phase, p.field_index))
-        angles = ([_fmt(v) for v in given] if given is not None else
-                  [_fmt(a, d) for a in (p.theta_i, p.phi_i, p.theta_s, p.phi_s)])
-        w.writerow([p.phase, p.field_index, *angles, _fmt(p.bsdf), _fmt(p.bsdf_std),
-                   _fmt(p.beta, d), _fmt(p.s_scat), _fmt(p.s_scat_std), _fmt(p.s_src),
-                   _fmt(p.s_dark), _fmt(p.orientation_error, 1 / _ARCSEC),
-                   _fmt(p.true_bsdf), _fmt(p.time),
-                   *(_fmt(q, d) for q in (p.joints or (None,) * 6))])
+    w.writerows(_csv_rows(store, points))
     _write(out, inside, f.getvalue().encode("utf-8"))
+    return out
+
+
+# --- merging acquire phases and runs ---------------------------------------------------
+#: ``--phase all``: every acquire phase of the run(s), merged
+ALL_PHASES = "all"
+#: a merge of several runs: a leading column naming each row's run (its run id)
+MERGED_CSV_COLUMNS = ("run", *CSV_COLUMNS)
+
+
+def acquire_phases(store: RunStore) -> list[str]:
+    """The acquire phases that stored points (``acquire``, ``acquire-2``, ...), in run order."""
+    seen = dict.fromkeys(p.phase for p in store.points(None))
+    return [k for k in seen if k == "acquire" or k.startswith("acquire-")]
+
+
+def _identity(store: RunStore) -> tuple[str, str]:
+    """(sample id, bench config hash) a merge must share."""
+    sample = store.metadata.get("sample") or {}
+    return str(sample.get("id", "")), str(store.recorded_hashes()[0] or "")
+
+
+def check_mergeable(stores: list[RunStore]) -> None:
+    """Refuse to merge runs of different samples or benches (ConfigurationError naming both):
+    their points are not one sample's BSDF on one calibrated bench."""
+    first = stores[0]
+    sample0, bench0 = _identity(first)
+    for other in stores[1:]:
+        sample, bench = _identity(other)
+        if sample != sample0:
+            raise ConfigurationError(
+                f"cannot merge runs of different samples: {first.run_dir} measured "
+                f"{sample0!r}, {other.run_dir} {sample!r}", file=str(other.run_dir),
+                field="RUN_DIR", value=sample, hint="export each sample's runs separately")
+        if bench != bench0:
+            raise ConfigurationError(
+                f"cannot merge runs of different benches: {first.run_dir} ran on bench config "
+                f"{bench0[:12]}…, {other.run_dir} on {bench[:12]}…", file=str(other.run_dir),
+                field="RUN_DIR", value=bench[:12],
+                hint="merge only runs made with the same bench file (same config hash)")
+
+
+def merged_points(stores: list[RunStore]) -> list[tuple[RunStore, list[PointRecord]]]:
+    """Per run (after :func:`check_mergeable`), the points of all its acquire phases in phase
+    then field order. Duplicated fields (the same angles in two phases or runs) are all kept:
+    each is a measurement, told apart by its phase (and run) column; the Zemax export averages
+    the values at one direction (:class:`HemisphereInterpolant`)."""
+    check_mergeable(stores)
+    out = []
+    for store in stores:
+        points = [p for phase in acquire_phases(store) for p in store.points(phase)]
+        out.append((store, points))
+    return out
+
+
+def export_merged_csv(stores: list[RunStore], path: str | Path) -> Path:
+    """Every acquire point of several runs of one sample on one bench in one CSV, with the
+    leading ``run`` column (:data:`MERGED_CSV_COLUMNS`); duplicated fields kept, one row each."""
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    f = io.StringIO(newline="")
+    w = csv.writer(f)
+    w.writerow(MERGED_CSV_COLUMNS)
+    for store, points in merged_points(stores):
+        w.writerows(_csv_rows(store, points, run=store.run_id))
+    out.write_bytes(f.getvalue().encode("utf-8"))
+    return out
+
+
+def export_merged_zemax(stores: list[RunStore], path: str | Path, **options: object) -> Path:
+    """The acquire points of several runs (or of one run's phases) as one Zemax ``.bsdf``;
+    points at the same direction are averaged by the interpolant."""
+    merged = merged_points(stores)
+    points = [p for _, pts in merged for p in pts]
+    table = zemax_table(points, **options)  # type: ignore[arg-type]
+    runs = ", ".join(s.run_id for s, _ in merged)
+    sample = stores[0].metadata.get("sample", {}).get("id", "")
+    extra = (f"runs {runs} (acquire phases merged); sample {sample}",)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(zemax_text(ZemaxBsdf(**{**table.__dict__, "comments": extra
+                                           + table.comments})), encoding="utf-8")
     return out
 
 
@@ -421,7 +511,8 @@ def export_zemax(store: RunStore, path: str | Path | None = None, *, phase: str 
                  value: str = "bsdf") -> Path:
     """Write the run's points of ``phase`` as a Zemax ``.bsdf`` (path rules as export_csv)."""
     out, inside = _output(store, path, f"{phase}.bsdf", within_run)
-    table = zemax_table(store.points(phase), symmetry=symmetry, radial_deg=radial_deg,
+    points = merged_points([store])[0][1] if phase == ALL_PHASES else store.points(phase)
+    table = zemax_table(points, symmetry=symmetry, radial_deg=radial_deg,
                         azimuth_deg=azimuth_deg, value=value)
     meta = store.metadata
     extra = (f"run {store.run_id}; sample {meta.get('sample', {}).get('id', '')}; "

@@ -12,11 +12,14 @@ if TYPE_CHECKING:
 from bsdf_instrument.cli.paths import user_path
 
 NAME = "export"
-HELP = "export a run's measured points as CSV or Zemax .bsdf"
+HELP = "export a run's measured points as CSV or Zemax .bsdf (several runs of a sample: merged)"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("run_dir", metavar="RUN_DIR", type=user_path, help="the run folder")
+    p.add_argument("run_dir", metavar="RUN_DIR", type=user_path, nargs="+",
+                   help="the run folder; several folders (runs of one sample on one bench) "
+                        "merge every acquire phase of each into one file, which --output "
+                        "names (CSV: a leading run column)")
     p.add_argument("--format", choices=("csv", "zemax"), default="csv",
                    help="csv: one row per point (docs/files.md, CSV); zemax: a Zemax tabular "
                         ".bsdf on the specular grid (default: %(default)s)")
@@ -24,7 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="file to write (default: RUN_DIR/exports/<phase>.csv|.bsdf)")
     p.add_argument("--phase", default="acquire",
                    help="which acquisition: acquire, acquire-2, ... for a sequence's first, "
-                        "second, ... acquire phase (default: %(default)s)")
+                        "second, ... acquire phase, or all: every acquire phase merged (the "
+                        "phase column tells them apart; the same field in two phases gives "
+                        "two rows) (default: %(default)s)")
 
 
 _READ_ONLY = (errno.EROFS, errno.EACCES, errno.EPERM)
@@ -50,16 +55,21 @@ def cannot_write(what: str, exc: OSError, output: str | None, option: str) -> Co
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from bsdf_instrument.exports import export_csv, export_zemax
+    from bsdf_instrument.exports import ALL_PHASES, acquire_phases, export_csv, export_zemax
     from bsdf_instrument.store import RunStore
     from drivers.errors import ConfigurationError
 
-    store = RunStore.open(Path(args.run_dir), read_only=True)
+    if len(args.run_dir) > 1:
+        return _run_merged(args)
+    run_dir = args.run_dir[0]
+    store = RunStore.open(Path(run_dir), read_only=True)
     try:
-        if not store.points(args.phase):
+        phases = acquire_phases(store)
+        empty = not phases if args.phase == ALL_PHASES else not store.points(args.phase)
+        if empty:
             stored = sorted({p.phase for p in store.points(None)})
             raise ConfigurationError(
-                f"no points stored for phase {args.phase!r}", file=str(args.run_dir),
+                f"no points stored for phase {args.phase!r}", file=str(run_dir),
                 field="--phase", value=args.phase,
                 hint=f"this run has points of {', '.join(stored)}: give --phase {stored[0]}"
                 if stored else "this run has no points yet: resume it, or run the sequence")
@@ -68,11 +78,52 @@ def run(args: argparse.Namespace) -> int:
             out = export(store, args.output, phase=args.phase)
         except ValueError as exc:
             raise ConfigurationError(f"cannot export as {args.format}: {exc}",
-                                     file=str(args.run_dir), field="--format",
+                                     file=str(run_dir), field="--format",
                                      value=args.format) from exc
         except OSError as exc:
             raise cannot_write("the export", exc, args.output, "--output FILE") from None
     finally:
         store.close()
+    print(out)
+    return 0
+
+
+def _run_merged(args: argparse.Namespace) -> int:
+    """Several runs: every acquire phase of each, merged (same sample, same bench)."""
+    from contextlib import ExitStack
+    from pathlib import Path
+
+    from bsdf_instrument.exports import ALL_PHASES, export_merged_csv, export_merged_zemax
+    from bsdf_instrument.store import RunStore
+    from drivers.errors import ConfigurationError
+
+    if args.phase not in ("acquire", ALL_PHASES):
+        raise ConfigurationError("several runs merge every acquire phase of each; --phase "
+                                 "picks one phase of one run", field="--phase", value=args.phase,
+                                 hint="drop --phase, or export one run")
+    if args.output is None:
+        raise ConfigurationError("a merge of several runs belongs to none of them: give "
+                                 "--output FILE", field="--output",
+                                 value=" ".join(map(str, args.run_dir)),
+                                 hint="e.g. --output merged."
+                                      + ("csv" if args.format == "csv" else "bsdf"))
+    with ExitStack() as stack:
+        stores = [stack.enter_context(RunStore.open(Path(d), read_only=True))
+                  for d in args.run_dir]
+        for d, store in zip(args.run_dir, stores, strict=True):
+            if not store.points(None):
+                raise ConfigurationError("this run has no points to merge", file=str(d),
+                                         field="RUN_DIR", value=str(d),
+                                         hint="resume it, or leave it out")
+        try:
+            if args.format == "csv":
+                out = export_merged_csv(stores, args.output)
+            else:
+                out = export_merged_zemax(stores, args.output)
+        except ValueError as exc:
+            raise ConfigurationError(f"cannot export as {args.format}: {exc}",
+                                     field="--format", value=args.format) from exc
+        except OSError as exc:
+            raise cannot_write("the export", exc, args.output, "--output FILE") from None
     print(out)
     return 0
