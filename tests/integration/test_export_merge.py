@@ -98,3 +98,19 @@ def test_a_merge_needs_an_output(runs: dict[str, Path]) -> None:
     assert rc == 2 and "give --output FILE" in err
     rc, _, err = _cli(str(runs["a"]), str(runs["b"]), "--phase", "acquire-2", "--output", "x")
     assert rc == 2 and "several runs merge every acquire phase" in err
+
+
+def test_runs_of_another_bench_are_refused() -> None:
+    from types import SimpleNamespace
+
+    from bsdf_instrument.exports import check_mergeable
+    from drivers.errors import ConfigurationError
+
+    def run(folder: str, bench: str) -> SimpleNamespace:
+        return SimpleNamespace(run_dir=Path(folder), metadata={"sample": {"id": "SPL-1"}},
+                               recorded_hashes=lambda: (bench, "seq"))
+
+    check_mergeable([run("a", "1" * 64), run("b", "1" * 64)])  # type: ignore[list-item]
+    with pytest.raises(ConfigurationError, match="cannot merge runs of different benches: a ran "
+                                                 "on bench config 111111111111…, b on 222222"):
+        check_mergeable([run("a", "1" * 64), run("b", "2" * 64)])  # type: ignore[list-item]
