@@ -212,7 +212,7 @@ def parse_doc(doc: str, text: str) -> list[Block]:
             markers.append(_parse_marker(doc, i + 1, m.group(1)))
             i += 1
             continue
-        if "docs-test:" in lines[i]:
+        if re.search(r"(?<!`)<!--\s*docs-test:", lines[i]):  # not one quoted as `code`
             raise DocError(f"{doc}:{i + 1}: a docs-test annotation is one HTML comment on "
                            "its own line: <!-- docs-test: VERB ... (reason) -->")
         fence = _FENCE.match(lines[i])
