@@ -47,11 +47,15 @@ Arr = NDArray[np.float64]
 #: ``theta_i_deg`` … ``phi_s_deg``: the commanded field angles exactly as the sequence file gives
 #: them (``df.theta_s_deg == 15`` matches); ``beta_deg``: the stage angle as the stage reported
 #: it (achieved); ``control_error_estimated_arcsec``: the control error acquire *estimated* for
-#: the point (eq. 19's input), not a measurement
+#: the point (eq. 19's input), not a measurement; ``achieved_*_deg``: the angles a measurement at
+#: the point shows were realised (closed-loop fine control's kept S3 measurement), empty where
+#: nothing was measured there
 CSV_COLUMNS = ("phase", "field_index", "theta_i_deg", "phi_i_deg", "theta_s_deg", "phi_s_deg",
                "bsdf_sr-1", "bsdf_std_sr-1", "beta_deg", "s_scat_A", "s_scat_std_A", "s_src_A",
                "s_dark_A", "control_error_estimated_arcsec", "true_bsdf_sr-1", "time_s",
-               *(f"joint_{k}_deg" for k in range(1, 7)))
+               *(f"joint_{k}_deg" for k in range(1, 7)),
+               "achieved_theta_i_deg", "achieved_phi_i_deg", "achieved_theta_s_deg",
+               "achieved_phi_s_deg")
 SYMMETRIES = ("PlaneSymmetrical", "Asymmetrical")
 _ARCSEC = math.pi / 180 / 3600
 
@@ -124,7 +128,8 @@ def _csv_rows(store: RunStore, points: list[PointRecord], run: str | None = None
                      _fmt(p.bsdf), _fmt(p.bsdf_std), _fmt(p.beta, d), _fmt(p.s_scat),
                      _fmt(p.s_scat_std), _fmt(p.s_src), _fmt(p.s_dark),
                      _fmt(p.orientation_error, 1 / _ARCSEC), _fmt(p.true_bsdf), _fmt(p.time),
-                     *(_fmt(q, d) for q in (p.joints or (None,) * 6))])
+                     *(_fmt(q, d) for q in (p.joints or (None,) * 6)),
+                     *(_fmt(a, d) for a in (p.achieved or (None,) * 4))])
     return rows
 
 

@@ -275,6 +275,23 @@ def observation_slerp(table: AlphaTable, beta: ArrayLike) -> Arr:
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
+def achieved_angles(char: Characterisation, s3_rotation_s0: ArrayLike, beta: ArrayLike
+                    ) -> Arr:
+    """The field angles ``(..., 4)`` (θi, φi, θs, φs, rad) that a sample at S3 rotation
+    ``s3_rotation_s0`` (S3's axes in S0) and the stage at ``beta`` realise: V_incident and
+    V_observation(β) of the characterisation taken into S3 and read back by eq. 11 inverted
+    (θ = angle from S3's z, φ from (−x, y)). The inverse of what :func:`plan_fields` commands."""
+    R = np.asarray(s3_rotation_s0, float)
+    v_inc = np.broadcast_to(char.incident_s0, R.shape[:-1])
+    v_obs = observation_slerp(char.alpha_table, beta)
+    out = []
+    for v in (v_inc, v_obs):
+        w = np.einsum("...ji,...j->...i", R, v)  # Rᵀ·v: the vector in S3
+        theta = np.arctan2(np.hypot(w[..., 0], w[..., 1]), w[..., 2])
+        out += [theta, np.arctan2(-w[..., 0], w[..., 1])]
+    return np.stack(out, axis=-1)
+
+
 def plan_fields(
     char: Characterisation,
     fields: ArrayLike,

@@ -54,10 +54,10 @@ from drivers.errors import BenchError, ConfigurationError
 if TYPE_CHECKING:
     from bsdf_instrument.config import BenchConfig, SequenceConfig
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 #: versions :meth:`RunStore.open` reads (1: before the joint columns, 2: before the ``steps``
-#: table; migrated when writable)
-READABLE_VERSIONS = (1, 2, 3)
+#: table, 3: before the achieved-angle columns; migrated when writable)
+READABLE_VERSIONS = (1, 2, 3, 4)
 DB_NAME = "run.sqlite"
 #: meta keys: the canonical content of the bench and sequence the run was created with
 BENCH_CONTENT = "bench_content"
@@ -84,7 +84,8 @@ CREATE TABLE points (id INTEGER PRIMARY KEY, phase TEXT NOT NULL, field_index IN
     beta REAL NOT NULL, s_scat REAL NOT NULL, s_scat_std REAL NOT NULL, s_src REAL NOT NULL,
     s_dark REAL NOT NULL, bsdf REAL NOT NULL, bsdf_std REAL NOT NULL, orientation_error REAL,
     true_bsdf REAL, time REAL NOT NULL, joint_1 REAL, joint_2 REAL, joint_3 REAL,
-    joint_4 REAL, joint_5 REAL, joint_6 REAL, UNIQUE (phase, field_index));
+    joint_4 REAL, joint_5 REAL, joint_6 REAL, achieved_theta_i REAL, achieved_phi_i REAL,
+    achieved_theta_s REAL, achieved_phi_s REAL, UNIQUE (phase, field_index));
 CREATE TABLE events (id INTEGER PRIMARY KEY, time REAL NOT NULL, kind TEXT NOT NULL, phase TEXT,
     field INTEGER, instrument TEXT, data TEXT NOT NULL);
 CREATE TABLE steps (id INTEGER PRIMARY KEY, phase TEXT NOT NULL, kind TEXT NOT NULL,
@@ -100,7 +101,10 @@ class PointRecord:
     ``orientation_error`` (rad) is the measured/predicted sample orientation error;
     ``true_bsdf`` is the twin's truth (None on a real bench); ``time`` in clock seconds;
     ``joints`` the arm's joint positions (6, rad) at the point as the robot reported them
-    (None when the back end does not report joints)."""
+    (None when the back end does not report joints); ``achieved`` the angles (θi, φi, θs, φs,
+    rad) the point was measured at as a measurement at the point shows them (closed-loop fine
+    control's kept S3 measurement), None where nothing was measured (the commanded angles,
+    within ``orientation_error``, are then the best estimate)."""
 
     phase: str
     field_index: int
@@ -119,15 +123,19 @@ class PointRecord:
     true_bsdf: float | None = None
     time: float = 0.0
     joints: tuple[float, ...] | None = None
+    achieved: tuple[float, float, float, float] | None = None
 
 
-_POINT_COLUMNS = tuple(f.name for f in fields(PointRecord) if f.name != "joints")
+_POINT_COLUMNS = tuple(f.name for f in fields(PointRecord) if f.name not in ("joints",
+                                                                              "achieved"))
 JOINT_COLUMNS = tuple(f"joint_{k}" for k in range(1, 7))
+ACHIEVED_COLUMNS = ("achieved_theta_i", "achieved_phi_i", "achieved_theta_s", "achieved_phi_s")
 _NO_JOINTS = (None,) * 6
+_NO_ACHIEVED = (None,) * 4
 #: the row of a point in column order, straight from its attributes (no dict, no deep copy)
 _point_row = operator.attrgetter(*_POINT_COLUMNS)
 #: one SQL text, so sqlite3's statement cache reuses the prepared statement for every point
-_ALL_COLUMNS = _POINT_COLUMNS + JOINT_COLUMNS
+_ALL_COLUMNS = _POINT_COLUMNS + JOINT_COLUMNS + ACHIEVED_COLUMNS
 _INSERT_POINT = (f"INSERT OR IGNORE INTO points ({', '.join(_ALL_COLUMNS)}) "
                  f"VALUES ({', '.join('?' * len(_ALL_COLUMNS))})")
 _N_POINT = len(_POINT_COLUMNS)
@@ -136,7 +144,8 @@ _N_POINT = len(_POINT_COLUMNS)
 def _migrate(conn: sqlite3.Connection, version: int) -> None:
     """Bring a store of an older schema ``version`` to :data:`SCHEMA_VERSION` in one
     transaction (1 → 2: the points' joint columns, NULL for the points already stored; 2 → 3:
-    the empty ``steps`` table of characterise's and calibrate's measurements)."""
+    the empty ``steps`` table of characterise's and calibrate's measurements; 3 → 4: the
+    points' achieved-angle columns, NULL)."""
     conn.execute("BEGIN IMMEDIATE")
     try:
         if version < 2:
@@ -144,6 +153,11 @@ def _migrate(conn: sqlite3.Connection, version: int) -> None:
                 conn.execute(f"ALTER TABLE points ADD COLUMN {name} REAL")
         if version < 3:
             conn.execute(_STEPS_TABLE.replace("CREATE TABLE", "CREATE TABLE IF NOT EXISTS"))
+        if version < 4:
+            have = {str(r[1]) for r in conn.execute("PRAGMA table_info(points)")}
+            for name in ACHIEVED_COLUMNS:
+                if name not in have:
+                    conn.execute(f"ALTER TABLE points ADD COLUMN {name} REAL")
         conn.execute("UPDATE meta SET value=? WHERE key='schema_version'", (str(SCHEMA_VERSION),))
         conn.execute("COMMIT")
     except BaseException:
@@ -152,9 +166,12 @@ def _migrate(conn: sqlite3.Connection, version: int) -> None:
 
 
 def _point_of(row: Sequence[Any]) -> PointRecord:
-    q = row[_N_POINT:]
+    q = row[_N_POINT:_N_POINT + 6]
+    a = row[_N_POINT + 6:]
     return PointRecord(*row[:_N_POINT],
-                       joints=None if not q or q[0] is None else tuple(float(v) for v in q))
+                       joints=None if not q or q[0] is None else tuple(float(v) for v in q),
+                       achieved=None if not a or a[0] is None else (
+                           float(a[0]), float(a[1]), float(a[2]), float(a[3])))
 
 
 # --- JSON that keeps numpy arrays ----------------------------------------------------------
@@ -982,14 +999,17 @@ class RunStore:
     def add_point(self, point: PointRecord) -> bool:
         """Store one point in its own transaction (``BEGIN IMMEDIATE … COMMIT``, fsynced with
         ``synchronous=FULL``). False if (phase, field_index) is stored."""
-        q = point.joints
-        row = _point_row(point) + (_NO_JOINTS if q is None else tuple(q))
+        q, a = point.joints, point.achieved
+        row = (_point_row(point) + (_NO_JOINTS if q is None else tuple(q))
+               + (_NO_ACHIEVED if a is None else tuple(a)))
         with self._tx() as c:
             return c.execute(_INSERT_POINT, row).rowcount == 1
 
     def points(self, phase: str | None = "acquire") -> list[PointRecord]:
         """Points of one phase (all phases with None), in field order."""
-        cols = _ALL_COLUMNS if self.schema_version >= 2 else _POINT_COLUMNS
+        v = self.schema_version
+        cols = (_ALL_COLUMNS if v >= 4 else _POINT_COLUMNS + JOINT_COLUMNS if v >= 2
+                else _POINT_COLUMNS)
         q = f"SELECT {', '.join(cols)} FROM points"
         args: tuple[object, ...] = ()
         if phase is not None:

@@ -52,7 +52,7 @@ from bsdf_instrument.error_model import (
     lambertian_relative_error,
 )
 from bsdf_instrument.ordering import order_fields
-from bsdf_instrument.planning import FieldPlan, plan_fields
+from bsdf_instrument.planning import FieldPlan, achieved_angles, plan_fields
 from bsdf_instrument.timing import (
     BenchTimeModel,
     robot_path_times,
@@ -475,9 +475,13 @@ def _measure_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
             ref = source.ref
             move_robot(ctx, *plan.pose(i), planned=k, correction=plan.correction(i))
             control_i = controls[i]
+            achieved = None
             if loop is not None:  # measure S3, correct until within tolerance
                 res = closed_loop.settle(ctx, plan, i, loop, sigma_t=sigma_t)
                 control_i = res.estimate_rad
+                if char is not None and res.measured_rotation_s0 is not None:
+                    achieved = tuple(float(a) for a in achieved_angles(
+                        char, res.measured_rotation_s0, betas[i]))
                 d_angles[i] = float(angle_error(control_i, charac))
                 rel_angles[i] = float(lambertian_relative_error(th_i, th_s, d_angles[i],
                                                                 d_angles[i]))
@@ -506,7 +510,7 @@ def _measure_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
                 s_scat_std=float(s_scat_std), s_src=float(ref["s_src"]),
                 s_dark=float(ref["s_dark"]), bsdf=float(value), bsdf_std=float(std),
                 orientation_error=math.hypot(control_i, s0_sigma), true_bsdf=true,
-                time=float(t), joints=joints,
+                time=float(t), joints=joints, achieved=achieved,  # type: ignore[arg-type]
             )
         # committed during the next move; waits for the point before's commit
         report(writer.submit(rec, (n, ctx.clock.monotonic())))

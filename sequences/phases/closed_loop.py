@@ -69,8 +69,8 @@ class LoopSettings:
 @dataclass(frozen=True)
 class LoopResult:
     """The kept try: measured error (S0 axes, rad), its 1σ per component, the tries (S3
-    measurements) and corrective moves made, and the posterior RMS of the true error per
-    component (rad)."""
+    measurements) and corrective moves made, the posterior RMS of the true error per
+    component (rad), and the measured S3 rotation in S0 (the achieved pose)."""
 
     measured_s0: Arr
     sigma_rad: float
@@ -78,6 +78,7 @@ class LoopResult:
     moves: int
     estimate_rad: float
     within: bool
+    measured_rotation_s0: Arr | None = None
 
 
 def posterior_rms(measured: Arr, sigma_n: float, sigma_t: float) -> float:
@@ -110,7 +111,8 @@ def settle(ctx: RunContext, plan: FieldPlan, i: int, settings: LoopSettings,
         if norm <= settings.tolerance_rad or moves >= settings.max_moves:
             return LoopResult(err, sigma_n, moves + 1, moves,
                               posterior_rms(err, sigma_n, sigma_t),
-                              norm <= settings.tolerance_rad)
+                              norm <= settings.tolerance_rad,
+                              np.asarray(fit.frame.rotation, float))
         implied.append(correction_for(cmd, k_cmd, fit.frame))
         r_corr, t_corr = average_correction(implied)
         cmd = plan_fields(char, f[None], CompensationTable.single(f, r_corr, t_corr))

@@ -108,3 +108,35 @@ def test_the_angle_term_follows_the_measured_profile() -> None:
     assert flat.relative_error(other_series, 0.3, d, 0.5) == 0.5
     far = [rad(40), 0.0, rad(60), rad(180)]  # 25° from the last one: not local
     assert flat.relative_error(far, 0.3, d, 0.5) == 0.5
+
+
+def test_closed_loop_points_carry_their_achieved_angles(tmp_path: Path) -> None:
+    """With ``fine_control: closed_loop`` each point stores the angles its kept S3 measurement
+    shows (the CSV's achieved_* columns), within a few tens of arcsec of the commanded ones;
+    with table fine control nothing is measured at the point and they stay empty."""
+    import csv
+
+    from bsdf_instrument.exports import export_csv
+
+    d = yaml.safe_load(runner.sequence_file("demo").read_text(encoding="utf-8"))
+    for ph in d["phases"]:
+        if "acquire" in ph:
+            ph["acquire"]["fine_control"] = "closed_loop"
+    seq = tmp_path / "demo-loop.yaml"
+    seq.write_text(yaml.safe_dump(d), encoding="utf-8")
+    out = tmp_path / "loop"
+    runner.execute(runner.prepare_new(seq, "csl-config1", out, seed=5), console=io.StringIO())
+    with RunStore.open(out, read_only=True) as store:
+        pts = store.points()
+        rows = list(csv.DictReader(export_csv(store).open(encoding="utf-8")))
+    assert pts and all(p.achieved is not None for p in pts)
+    arcsec = math.pi / 180 / 3600
+    for p in pts:
+        assert abs(p.achieved[0] - p.theta_i) < 60 * arcsec  # θi: the loop's tolerance and noise
+        assert abs(p.achieved[2] - p.theta_s) < 60 * arcsec
+    assert {r["achieved_theta_i_deg"] != "" for r in rows} == {True}
+    table = tmp_path / "table"
+    runner.execute(runner.prepare_new(runner.sequence_file("demo"), "csl-config1", table,
+                                      seed=5), console=io.StringIO())
+    with RunStore.open(table, read_only=True) as store:
+        assert all(p.achieved is None for p in store.points())

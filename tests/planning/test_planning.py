@@ -209,3 +209,24 @@ def test_characterise_recovers_the_bench_from_noisy_points() -> None:
     rel = Rotation.from_matrix(fit.frame.rotation.T @ expect.rotation)
     assert rel.magnitude() < from_arcsec(20)
     assert fit.frame.parent == "S0"
+
+
+def test_achieved_angles_read_the_planned_field_back_and_see_a_tilt() -> None:
+    """``achieved_angles`` inverts the planner: the desired S3 pose at the planned β gives the
+    field back (φ where θ > 0: at normal incidence the azimuth is undefined); a 20″ tilt of
+    the sample about S0's y axis moves θi by about as much."""
+    from bsdf_instrument.planning import achieved_angles
+    from bsdf_instrument.rotations import exp_map
+
+    char = _exact_characterisation(_geometry())
+    f = _fields(200)
+    f = f[_alpha_ok(f) & (f[:, 0] > 1 * DEG) & (f[:, 2] > 1 * DEG)]
+    plan = plan_fields(char, f)
+    got = achieved_angles(char, plan.s3_rotation_s0, plan.beta)
+    assert np.allclose(got[:, [0, 2]], f[:, [0, 2]], atol=1e-9)
+    dphi = np.angle(np.exp(1j * (got[:, [1, 3]] - f[:, [1, 3]])))
+    assert np.allclose(dphi, 0, atol=1e-8)
+    tilt = exp_map(np.array([0, from_arcsec(20.0), 0]))
+    moved = achieved_angles(char, tilt @ plan.s3_rotation_s0, plan.beta)
+    change = np.abs(moved[:, 0] - f[:, 0])
+    assert change.max() <= from_arcsec(20.0) * (1 + 1e-6) and change.max() > from_arcsec(5.0)

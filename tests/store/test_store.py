@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sqlite3
@@ -219,6 +220,34 @@ def test_steps_stored_once_in_order_and_a_version_2_store_is_migrated(store: Run
     assert ro.schema_version == 2 and ro.steps("calibrate") == {}
     ro.close()
     rw = RunStore.open(run)
-    assert rw.schema_version == SCHEMA_VERSION == 3 and rw.steps("calibrate") == {}
+    assert rw.schema_version == SCHEMA_VERSION == 4 and rw.steps("calibrate") == {}
     assert rw.add_step("calibrate", "try", "0/0", {"row": {}})
+    rw.close()
+
+
+def test_points_carry_achieved_angles_and_a_version_3_store_is_migrated(store: RunStore
+                                                                        ) -> None:
+    """Schema 4 stores each point's achieved angles (None when nothing was measured at the
+    point); a version-3 store (no such columns) reads as it is and is migrated when writable,
+    its points keeping None."""
+    from bsdf_instrument.store import DB_NAME
+
+    a = (0.1, 0.2, 0.3, 0.4)
+    assert store.add_point(dataclasses.replace(point(0), achieved=a))
+    assert store.add_point(point(1))
+    assert [p.achieved for p in store.points()] == [a, None]
+    run = store.run_dir
+    store.close()
+    with sqlite3.connect(run / DB_NAME) as c:  # what version 3 wrote: no achieved columns
+        for name in ("achieved_theta_i", "achieved_phi_i", "achieved_theta_s", "achieved_phi_s"):
+            c.execute(f"ALTER TABLE points DROP COLUMN {name}")
+        c.execute("UPDATE meta SET value='3' WHERE key='schema_version'")
+    c.close()
+    ro = RunStore.open(run, read_only=True)
+    assert ro.schema_version == 3 and [p.achieved for p in ro.points()] == [None, None]
+    ro.close()
+    rw = RunStore.open(run)
+    assert rw.schema_version == SCHEMA_VERSION == 4
+    assert rw.add_point(dataclasses.replace(point(2), achieved=a))
+    assert [p.achieved for p in rw.points()] == [None, None, a]
     rw.close()
