@@ -413,6 +413,7 @@ def move_robot(ctx: RunContext, rotation: Arr, translation: Arr, *,
     guard = motion_guard(ctx)
     if guard is not None:
         raise_if(check_speed(guard.limits, speed, acceleration))
+        _sync_joints(ctx, guard, robot)
         guard.check_robot(ctx, rotation, translation, planned=planned, correction=correction,
                           home_turns=home_turns)
     if home_turns and (guard is None or not guard.next_joint_move):
@@ -447,6 +448,40 @@ def move_robot(ctx: RunContext, rotation: Arr, translation: Arr, *,
             guard.joints = target_joints
     ctx.checkpoint()
     return actual
+
+
+#: how far (deg, any joint) the arm's reported joints may lie from the guard's before the
+#: guard takes the reported ones (the planner's bookkeeping against the controller's readback)
+JOINT_SYNC_TOLERANCE_DEG = 1.0
+
+
+def _sync_joints(ctx: RunContext, guard: MotionGuard, robot: Any) -> None:
+    """Before a move is checked in joint space, the guard starts from the joints the robot
+    reports, where it reports them: a process that resumes a run, a controller moved by hand or
+    an arm that took another turn than planned leave the planner's bookkeeping wrong, and a
+    straight move planned from the wrong turn can wind a joint past its limit. When they
+    differ by more than :data:`JOINT_SYNC_TOLERANCE_DEG`, the verified plan (computed from the
+    guard's joints) is dropped: the moves from here get the full check."""
+    if not guard._joint_checked():
+        return
+    try:
+        q = robot.joints()
+    except Exception:  # a back end that does not report joints keeps the bookkeeping
+        return
+    if q is None:
+        return
+    q = np.asarray(q, float)
+    if q.shape != (6,) or not np.all(np.isfinite(q)):
+        return
+    if guard.joints is not None:
+        off = float(np.degrees(np.max(np.abs(q - np.asarray(guard.joints, float)))))
+        if off <= JOINT_SYNC_TOLERANCE_DEG:
+            return
+        ctx.log.warning("joints_differ_from_plan", instrument="robot", off_deg=round(off, 3),
+                        reported_deg=np.round(np.degrees(q), 3).tolist(),
+                        planned_deg=np.round(np.degrees(guard.joints), 3).tolist())
+        guard.plan = None
+    guard.joints = q
 
 
 def _ask_controller_ik(ctx: RunContext, guard: MotionGuard, robot: Any, pose: Pose,

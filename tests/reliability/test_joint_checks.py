@@ -290,8 +290,9 @@ def test_every_stored_point_carries_the_arms_joints(tmp_path: Path, cli) -> None
     rc, _, err = cli("export", tmp_path / "run", "--format", "csv")
     assert rc == 0, err
     rows = (tmp_path / "run" / "exports" / "acquire.csv").read_text(encoding="utf-8").splitlines()
-    assert rows[0].endswith("joint_6_deg")
-    assert float(rows[1].split(",")[-1]) == pytest.approx(math.degrees(q[0, 5]))
+    header = rows[0].split(",")
+    col = header.index("joint_6_deg")
+    assert float(rows[1].split(",")[col]) == pytest.approx(math.degrees(q[0, 5]))
 
 
 def test_a_straight_move_just_under_the_threshold_has_its_unwinding_checked_too() -> None:
@@ -313,3 +314,34 @@ def test_a_straight_move_just_under_the_threshold_has_its_unwinding_checked_too(
             assert math.degrees(res.alternative[2, 5]) == pytest.approx(end_deg - 360, abs=1e-6)
             k, path = res.joint_move_samples(12, alternatives=True)
             assert list(k) == [2] and path.shape == (1, 12, 6)
+
+
+def test_the_guard_takes_the_joints_the_robot_reports_before_a_move() -> None:
+    """A resumed process planned its first moves from the home turns while the arm had taken
+    the other turn of wrist 3 (found by the full-bsdf resume soak: a movel refused 2° from the
+    limit). Before each move the guard now starts from the reported joints; a turn's
+    difference drops the verified plan and is logged, a small one is the model's and kept."""
+    from sequences.phases.common import JOINT_SYNC_TOLERANCE_DEG, _sync_joints
+
+    logged: list[tuple[str, dict]] = []
+    log = SimpleNamespace(warning=lambda e, **kw: logged.append((e, kw)))
+    ctx = SimpleNamespace(log=log)
+    planned = np.radians([87.6, -95.4, -91.9, 187.4, 87.8, 135.2])
+    wound = planned + np.radians([0, 0, 0, 0, 0, -360.0])
+    guard = SimpleNamespace(_joint_checked=lambda: True, joints=planned.copy(), plan="verified")
+    _sync_joints(ctx, guard, SimpleNamespace(joints=lambda: wound))
+    assert np.allclose(guard.joints, wound) and guard.plan is None
+    assert logged and logged[0][0] == "joints_differ_from_plan" and logged[0][1]["off_deg"] == 360
+    near = wound + np.radians(0.5 * JOINT_SYNC_TOLERANCE_DEG)
+    guard.plan = "verified"
+    _sync_joints(ctx, guard, SimpleNamespace(joints=lambda: near))
+    assert np.allclose(guard.joints, wound) and guard.plan == "verified" and len(logged) == 1
+
+    def unread() -> None:
+        raise RuntimeError("no joint readback")
+
+    _sync_joints(ctx, guard, SimpleNamespace(joints=unread))  # the bookkeeping stands
+    assert np.allclose(guard.joints, wound) and guard.plan == "verified"
+    guard.joints = None  # nothing known yet: the reported joints, no warning
+    _sync_joints(ctx, guard, SimpleNamespace(joints=lambda: planned))
+    assert np.allclose(guard.joints, planned) and len(logged) == 1
