@@ -25,7 +25,6 @@ each, UNIQUE on ``(phase, kind, key)``: a resumed phase reloads them and measure
 from __future__ import annotations
 
 import contextlib
-import contextvars
 import errno
 import glob
 import hashlib
@@ -40,7 +39,6 @@ import stat
 import tempfile
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from datetime import UTC, datetime
@@ -1101,109 +1099,6 @@ class _Transaction:
                 raise
         finally:
             self.store._lock.release()
-
-
-#: a point the writer committed: (the record, whether it was new, the caller's tag)
-Committed = tuple[PointRecord, bool, Any]
-
-
-class PointWriter:
-    """Commits points in a thread of its own while the caller goes on (the next move).
-
-    Each point is still its own ``BEGIN IMMEDIATE … COMMIT`` with ``synchronous=FULL``
-    (:meth:`RunStore.add_point`, through the store's lock), in the order submitted; at most
-    ``depth`` points are queued or committing at a time, so a crash loses at most those, and
-    they are the points not yet reported stored: the caller reports a point only once it comes
-    back from :meth:`submit`, :meth:`completed` or :meth:`flush`, i.e. after its commit
-    returned. A point is committed in the context variables of its :meth:`submit` (the log's
-    phase and field, which the kill hooks of the tests read). A failed commit (disk full:
-    :class:`StoreError`) or anything raised in the thread is raised again by the next call in
-    the caller's thread, and the points queued behind it are dropped (not stored, not
-    reported): nothing is swallowed. :meth:`close` stops the thread."""
-
-    def __init__(self, store: RunStore, *, depth: int = 1) -> None:
-        self._store = store
-        self._depth = max(1, int(depth))
-        self._cond = threading.Condition(threading.Lock())
-        self._queue: deque[tuple[contextvars.Context, PointRecord, Any]] = deque()
-        self._busy = 0  # points queued or committing
-        self._done: list[Committed] = []
-        self._error: BaseException | None = None
-        self._closing = False
-        self._thread = threading.Thread(target=self._run, name="point-writer", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        cond = self._cond
-        while True:
-            with cond:
-                while not self._queue and not self._closing:
-                    cond.wait()
-                if not self._queue:
-                    return
-                context, point, tag = self._queue.popleft()
-            try:
-                # looked up per point: tests wrap the store's add_point
-                inserted = context.run(self._store.add_point, point)
-            except BaseException as exc:  # re-raised in the caller's thread
-                with cond:
-                    self._error = exc
-                    self._queue.clear()
-                    self._busy = 0
-                    cond.notify_all()
-                return
-            with cond:
-                self._busy -= 1
-                self._done.append((point, inserted, tag))
-                cond.notify_all()
-
-    def _take(self) -> list[Committed]:
-        """(under the condition) the committed points not yet handed out; the error, if any."""
-        if self._error is not None:
-            exc, self._error = self._error, None
-            self._closing = True
-            raise exc
-        done, self._done = self._done, []
-        return done
-
-    def submit(self, point: PointRecord, tag: Any = None) -> list[Committed]:
-        """Queue ``point`` for its commit; first wait until fewer than ``depth`` points are in
-        flight. Returns the points committed since the last call, in order."""
-        cond = self._cond
-        with cond:
-            while self._busy >= self._depth and self._error is None:
-                cond.wait()
-            done = self._take()
-            if self._closing:
-                raise RuntimeError("the point writer is closed")
-            self._queue.append((contextvars.copy_context(), point, tag))
-            self._busy += 1
-            cond.notify_all()
-        return done
-
-    def completed(self) -> list[Committed]:
-        """The points committed since the last call (no wait); raises the writer's error."""
-        with self._cond:
-            if not self._done and self._error is None:
-                return []
-            return self._take()
-
-    def flush(self) -> list[Committed]:
-        """Wait for every queued point's commit; the points committed since the last call."""
-        cond = self._cond
-        with cond:
-            while self._busy and self._error is None:
-                cond.wait()
-            return self._take()
-
-    def close(self) -> None:
-        """Stop the thread once it has committed what is queued (call :meth:`flush` first to
-        get those points back); idempotent."""
-        with self._cond:
-            self._closing = True
-            self._cond.notify_all()
-        if self._thread is not threading.current_thread():
-            self._thread.join()
 
 
 LOCK_FILE = ".lock"

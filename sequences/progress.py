@@ -49,13 +49,12 @@ class _Forecast:
         self.start = now()
         self.label = label
 
-    def eta_s(self, steps: int, at: float | None = None) -> float:
-        """Remaining seconds after ``steps`` forecast points, corrected by measured/predicted
-        (measured to ``at``, the clock when the last of them ended, else to now)."""
+    def eta_s(self, steps: int) -> float:
+        """Remaining seconds after ``steps`` forecast points, corrected by measured/predicted."""
         k = min(max(steps, 0), self.cumulative.size - 1)
         remaining = float(self.cumulative[-1] - self.cumulative[k])
         predicted = float(self.cumulative[k])
-        measured = (self.now() if at is None else at) - self.start
+        measured = self.now() - self.start
         if k > 0 and predicted > 0 and measured > 0 and math.isfinite(measured):
             remaining *= measured / predicted
         return remaining
@@ -88,7 +87,6 @@ class ProgressBar:
         self._tty = bool(isatty and isatty())
         self._closed = False
         self._forecast: _Forecast | None = None
-        self._step_at: float | None = None
         self._draw()
 
     def set_forecast(self, point_s: ArrayLike, now: Callable[[], float],
@@ -106,7 +104,7 @@ class ProgressBar:
         wall-clock rate seen in this session (None before the first step)."""
         steps = self.done - self._start_done
         if self._forecast is not None:
-            return self._forecast.eta_s(steps, self._step_at)
+            return self._forecast.eta_s(steps)
         if steps <= 0:
             return None
         rate = (self._now() - self._start) / steps
@@ -122,11 +120,7 @@ class ProgressBar:
             eta_text += f" ({self._forecast.label})"
         return f"[{self.label}] |{bar}| {self.done}/{self.total} {100 * frac:3.0f}% {eta_text}"
 
-    def advance(self, n: int = 1, *, at: float | None = None) -> None:
-        """``n`` more steps done; ``at``: the forecast clock's time when the last of them ended,
-        for a step reported after it (acquire reports a point once its commit is durable,
-        during the next move), so the ETA is not skewed by the next step's time."""
-        self._step_at = at
+    def advance(self, n: int = 1) -> None:
         self.done = min(self.done + n, self.total)
         self._draw()
 

@@ -38,7 +38,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -407,58 +406,10 @@ def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
     """Per field in visiting order: move (command k of the guard's verified plan), with
     ``loop`` measure S3 and correct until within its tolerance (the point's control error is
     then the loop's posterior estimate, per component scatter ``sigma_t``), read, BSDF and its
-    1σ, store (committed by a :class:`~bsdf_instrument.store.PointWriter` during the next
-    move; logged ``point_stored``, counted and advanced on the bar only once durable). The
-    source reference is renewed between points when it is due. The stored
+    1σ, store, log. The source reference is renewed between points when it is due. The stored
     orientation error is about the true S0 axes: the control error and S0's own fit σ (the
     BSDF's angle term has the latter in the characterisation error already). The angle term
     of u(BSDF) follows the measured profile (:class:`ProfileSlope`)."""
-    from bsdf_instrument.store import PointWriter
-
-    points, log = ctx.summary["points"], ctx.log
-
-    def report(committed: list[Any]) -> None:
-        """Report points stored once their commit is durable: log, summary, progress."""
-        for rec, inserted, (readings, at) in committed:
-            if not inserted:
-                # (phase, field) was stored already: by another process on this run folder,
-                # which the run lock prevents, or by a bug. The first measurement stands.
-                log.warning("point_already_stored", field=rec.field_index,
-                            index=rec.field_index)
-            else:
-                log.debug("point_stored", field=rec.field_index, bsdf=rec.bsdf,
-                          bsdf_std=rec.bsdf_std, true_bsdf=rec.true_bsdf,
-                          beta_deg=math.degrees(rec.beta), readings=readings)
-                points[phase.key] += 1
-            bar.advance(at=at)  # the ETA as of the point's end, not of its report
-
-    # each point's commit (fsynced) runs in the writer's thread while the next move starts
-    writer = PointWriter(ctx.store)
-    try:
-        _measure_points(ctx, phase, plan, visit, source, samples, omega, angles, betas,
-                        controls, rel_angles, d_angles, writer, report, loop=loop,
-                        sigma_t=sigma_t, charac=charac)
-        report(writer.flush())
-    except BaseException as exc:
-        try:  # the points committed before the failure are stored: report them
-            report(writer.flush())
-        except BaseException as late:  # the writer failed too: say so, keep the first error
-            log.error("point_not_stored", error=str(late) or type(late).__name__,
-                      while_handling=type(exc).__name__)
-        raise
-    finally:
-        writer.close()
-
-
-def _measure_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np.ndarray,
-                    source: SourceReference, samples: int, omega: float, angles: list[Any],
-                    betas: list[float], controls: list[float], rel_angles: list[float],
-                    d_angles: list[float], writer: Any, report: Callable[[list[Any]], None],
-                    *, loop: closed_loop.LoopSettings | None = None, sigma_t: float = 0.0,
-                    charac: float = 0.0) -> None:
-    """The per-field loop of :func:`_acquire_points`: each point goes to ``writer``
-    (:class:`bsdf_instrument.store.PointWriter`) and is reported stored (``report``) when the
-    writer hands it back committed; a failed commit stops the loop before the next move."""
     from bsdf_instrument.store import PointRecord
 
     slopes = ProfileSlope()
@@ -468,7 +419,6 @@ def _measure_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
 
     for k, i in enumerate(visit.tolist()):
         th_i, ph_i, th_s, ph_s = angles[i]
-        report(writer.completed())  # a failed commit raises here, before the next move
         with logs.bound(field=i):
             if source.due():
                 source.measure()
@@ -512,8 +462,16 @@ def _measure_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
                 orientation_error=math.hypot(control_i, s0_sigma), true_bsdf=true,
                 time=float(t), joints=joints, achieved=achieved,  # type: ignore[arg-type]
             )
-        # committed during the next move; waits for the point before's commit
-        report(writer.submit(rec, (n, ctx.clock.monotonic())))
+            if not ctx.store.add_point(rec):
+                # (phase, field) was stored already: by another process on this run folder, which
+                # the run lock prevents, or by a bug. The first measurement stands.
+                ctx.log.warning("point_already_stored", index=i)
+                bar.advance()
+                continue
+            ctx.log.debug("point_stored", bsdf=float(value), bsdf_std=float(std),
+                          true_bsdf=true, beta_deg=math.degrees(beta), readings=n)
+        ctx.summary["points"][phase.key] += 1
+        bar.advance()
 
 
 #: the widest θs step (rad) over which a measured neighbour still gives the local slope

@@ -80,8 +80,8 @@ def _instrument(prepared: runner.PreparedRun, *, kill_after: int | None,
                 return bar
             advance = bar.advance
 
-            def recording_advance(n: int = 1, **kw: Any) -> None:
-                advance(n, **kw)
+            def recording_advance(n: int = 1) -> None:
+                advance(n)
                 etas.append(bar.eta_s())
 
             bar.advance = recording_advance  # type: ignore[method-assign]
