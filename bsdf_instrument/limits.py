@@ -841,6 +841,75 @@ def sweep_clearance(limits: SafetyLimits, char: Characterisation, s3_R: ArrayLik
     return dist.min(axis=1) - keep.clearance_m - plane.cone_m
 
 
+#: most poses sampled along one robot move by :func:`overlap_clearance`
+OVERLAP_MAX_SAMPLES = 24
+#: rows (moves × samples) per :func:`sweep_clearance` call in :func:`overlap_clearance`
+OVERLAP_CHUNK = 2048
+
+
+def overlap_clearance(limits: SafetyLimits, char: Characterisation, R_from: ArrayLike,
+                      t_from: ArrayLike, R_to: ArrayLike, t_to: ArrayLike,
+                      beta_from: ArrayLike, beta_to: ArrayLike) -> Arr:
+    """Clearance (m, (N,); < 0 = not clear) of the robot and the stage moving at the same time:
+    the flange going linearly (``movel``: translation along the line, rotation about one axis
+    at a steady rate) from (``R_from``, ``t_from``) to (``R_to``, ``t_to``) in S1 while the
+    detector arm sweeps from ``beta_from`` to ``beta_to``, whatever their relative timing.
+
+    Every one of S poses sampled along the robot move is checked against the arm's whole sweep
+    (:func:`sweep_clearance`), so any pairing of a robot pose with a stage angle is covered;
+    between two samples a point of the sample or tool at lever r from the flange origin moves
+    at most |Δt| + r·Δθ (the step), so it is within half a step of a sampled pose's point: the
+    result is the sampled minimum less that half step, a lower bound of the true clearance. S
+    grows with the move (a half step of at most a quarter of ``keep_out.clearance_m``) up to
+    :data:`OVERLAP_MAX_SAMPLES`; a long move then gets a larger allowance and may come out not
+    clear (it runs in sequence). inf without a keep-out; -inf for a non-finite row."""
+    Ra = np.asarray(R_from, float).reshape(-1, 3, 3)
+    Rb = np.asarray(R_to, float).reshape(-1, 3, 3)
+    ta = np.asarray(t_from, float).reshape(-1, 3)
+    tb = np.asarray(t_to, float).reshape(-1, 3)
+    n = len(ta)
+    b0 = np.broadcast_to(np.asarray(beta_from, float), (n,))
+    b1 = np.broadcast_to(np.asarray(beta_to, float), (n,))
+    keep = limits.keep_out
+    if keep is None:
+        return np.full(n, np.inf)
+    out = np.full(n, -np.inf)
+    good = (_finite_rows(Ra, ta, Rb, tb) & np.isfinite(b0) & np.isfinite(b1))
+    if not good.any():
+        return out
+    from scipy.spatial.transform import Rotation
+
+    g = np.flatnonzero(good)
+    Ra, Rb, ta, tb, b0, b1 = Ra[g], Rb[g], ta[g], tb[g], b0[g], b1[g]
+    rel = Rotation.from_matrix(np.swapaxes(Ra, -1, -2) @ Rb).as_rotvec()  # in the flange frame
+    angle = np.linalg.norm(rel, axis=-1)
+    dist = np.linalg.norm(tb - ta, axis=-1)
+    extent = 0.0
+    if limits.sample is not None:
+        extent = float(np.max(np.linalg.norm(limits.sample.local_points(), axis=-1)))
+    lever = float(np.linalg.norm(char.tool.origin)) + extent
+    travel = dist + lever * angle  # the most any body point moves over the whole move
+    S = int(np.clip(np.ceil(float(travel.max(initial=0.0)) / (keep.clearance_m / 2)) + 1, 2,
+                    OVERLAP_MAX_SAMPLES))
+    s = np.linspace(0.0, 1.0, S)
+    R_s = Ra[:, None] @ Rotation.from_rotvec((s[None, :, None] * rel[:, None, :]).reshape(-1, 3)
+                                             ).as_matrix().reshape(len(g), S, 3, 3)
+    t_s = ta[:, None] + s[None, :, None] * (tb - ta)[:, None]
+    R1, o1 = char.s1_in_s0.rotation, char.s1_in_s0.origin
+    Rt, ot = char.tool.rotation, char.tool.origin
+    R2 = R1 @ R_s.reshape(-1, 3, 3)
+    fo = t_s.reshape(-1, 3) @ R1.T + o1
+    s3_R, s3_o = R2 @ Rt, fo + R2 @ ot
+    bb0, bb1 = np.repeat(b0, S), np.repeat(b1, S)
+    c = np.empty(len(fo))
+    for a in range(0, len(fo), OVERLAP_CHUNK):
+        sl = slice(a, a + OVERLAP_CHUNK)
+        c[sl] = sweep_clearance(limits, char, s3_R[sl], s3_o[sl], fo[sl], bb0[sl], bb1[sl])
+    c = np.where(np.isfinite(c), c, -np.inf).reshape(len(g), S).min(axis=1)
+    out[g] = c - 0.5 * travel / (S - 1)
+    return out
+
+
 def check_keep_out(limits: SafetyLimits, char: Characterisation, plan: FieldPlan, i: int,
                    beta_from: float, *, beta_to: float | None = None,
                    phase: str | None = None) -> list[Violation]:

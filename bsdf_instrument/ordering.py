@@ -29,6 +29,7 @@ Deterministic: no randomness, ties broken by index. Pure computation, no I/O.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,6 +41,7 @@ from bsdf_instrument.timing import (
     BenchTimeModel,
     arm_joints,
     joint_speeds,
+    move_time,
     robot_moves,
     robot_time_between,
     rotation_angle_between,
@@ -95,7 +97,7 @@ def _transition(
     dist = np.linalg.norm(tb - ta, axis=-1)
     robot = robot_time_between(model, Ra, ta, Rb, tb, qa, qb)
     stage = stage_move_time(ba, bb, model)
-    return np.maximum(robot, stage) + _tracker(model, angle, dist)
+    return move_time(robot, stage, model) + _tracker(model, angle, dist)
 
 
 def _robot_costs(model: BenchTimeModel, Ra: Arr, ta: Arr, Rb: Arr, tb: Arr,
@@ -113,8 +115,8 @@ def _enter(
 ) -> tuple[Arr, NDArray[np.bool_]]:
     """Cheapest transition into each candidate group given the robot part, and whether to
     enter it at its low-β end (sweep forward)."""
-    c_lo = np.maximum(robot, stage_move_time(beta, lo, model))
-    c_hi = np.maximum(robot, stage_move_time(beta, hi, model))
+    c_lo = move_time(robot, stage_move_time(beta, lo, model), model)
+    c_hi = move_time(robot, stage_move_time(beta, hi, model), model)
     fw = c_lo <= c_hi
     return np.where(fw, c_lo, c_hi) + tracker, fw
 
@@ -174,24 +176,46 @@ def _embedding(groups: _Groups, model: BenchTimeModel, beta: Arr) -> Arr:
     return np.concatenate([*robot, (beta / model.stage_speed_rad_s)[:, None]], axis=1)
 
 
+@dataclass(frozen=True, eq=False)
+class _Neighbours:
+    """Each group's ``k`` nearest groups in the embedding (itself excluded), the KD-tree, and
+    the robot and tracker times to each (computed once for the tour and the local search)."""
+
+    tree: cKDTree
+    nbr: Idx
+    robot: Arr
+    tracker: Arr
+
+    @classmethod
+    def of(cls, groups: _Groups, model: BenchTimeModel, k: int) -> _Neighbours:
+        g = len(groups)
+        X = _embedding(groups, model, 0.5 * (groups.lo + groups.hi))
+        tree = cKDTree(X)
+        kk = min(k + 1, g)
+        idx = tree.query(X, k=kk)[1].reshape(g, kk)
+        # drop each group itself (first unless a duplicate point ties); keep k columns
+        self_col = idx == np.arange(g)[:, None]
+        drop = np.where(self_col.any(axis=1), np.argmax(self_col, axis=1), kk - 1)
+        keep = np.ones_like(idx, dtype=bool)
+        keep[np.arange(g), drop] = False
+        nbr = idx[keep].reshape(g, kk - 1) if kk > 1 else idx
+        q = groups.q
+        robot, tracker = _robot_costs(model, groups.R[:, None], groups.t[:, None],
+                                      groups.R[nbr], groups.t[nbr],
+                                      None if q is None else q[:, None],
+                                      None if q is None else q[nbr])
+        return cls(tree, nbr, robot, np.array(tracker, float))
+
+
 def _nearest_neighbour_tour(
-    groups: _Groups, model: BenchTimeModel, start: int, k: int
+    groups: _Groups, model: BenchTimeModel, start: int, k: int, nb: _Neighbours
 ) -> tuple[Idx, NDArray[np.bool_]]:
     """Greedy tour from ``start``: each step goes to the unvisited group (and sweep direction)
     with the smallest transition cost among the ``k`` KD-tree neighbours of the current group
     (robot parts precomputed for all groups at once); when they are all visited, among more
     neighbours of the current (pose, β), and finally among all unvisited groups."""
     g = len(groups)
-    mid = 0.5 * (groups.lo + groups.hi)
-    X = _embedding(groups, model, mid)
-    tree = cKDTree(X)
-    kk = min(k + 1, g)
-    nbr = tree.query(X, k=kk)[1].reshape(g, kk)
-    q = groups.q
-    robot_nb, tracker_nb = _robot_costs(model, groups.R[:, None], groups.t[:, None],
-                                        groups.R[nbr], groups.t[nbr],
-                                        None if q is None else q[:, None],
-                                        None if q is None else q[nbr])
+    tree, nbr, robot_nb, tracker_nb = nb.tree, nb.nbr, nb.robot, nb.tracker
     visited = np.zeros(g, dtype=bool)
     tour = np.empty(g, dtype=np.int64)
     forward = np.ones(g, dtype=bool)
@@ -232,47 +256,163 @@ def _embedding_point(groups: _Groups, model: BenchTimeModel, g: int, beta: float
     return np.concatenate([*robot, [beta / model.stage_speed_rad_s]])
 
 
-def _two_opt(
+def _pair_costs(groups: _Groups, model: BenchTimeModel, a: Idx, b: Idx) -> tuple[Arr, Arr]:
+    """(robot move time, tracker time) between groups ``a`` and ``b`` (element-wise)."""
+    q = groups.q
+    return _robot_costs(model, groups.R[a], groups.t[a], groups.R[b], groups.t[b],
+                        None if q is None else q[a], None if q is None else q[b])
+
+
+class _Edges:
+    """Transition costs of moves between oriented groups, the robot part of each group pair
+    looked up in the neighbour table when it is there (computed once), else computed."""
+
+    def __init__(self, groups: _Groups, model: BenchTimeModel, nbr: Idx, robot_nb: Arr,
+                 tracker_nb: Arr) -> None:
+        self.groups, self.model = groups, model
+        self.k = nbr.shape[1]
+        order = np.argsort(nbr, axis=1, kind="stable")
+        self.nbr_sorted = np.take_along_axis(nbr, order, axis=1)
+        self.robot_sorted = np.take_along_axis(robot_nb, order, axis=1)
+        self.tracker_sorted = np.take_along_axis(tracker_nb, order, axis=1)
+
+    def robot(self, a: Idx, b: Idx) -> tuple[Arr, Arr]:
+        """Robot and tracker time a → b: from the neighbour table where b is a neighbour of a,
+        else computed (symmetric: the table of b is tried too)."""
+        a, b = np.asarray(a, np.int64), np.asarray(b, np.int64)
+        robot = np.full(a.shape, np.nan)
+        tracker = np.zeros(a.shape)
+        for x, y in ((a, b), (b, a)):
+            rows = self.nbr_sorted[x]
+            j = np.minimum(_row_search(rows, y), self.k - 1)
+            hit = np.isnan(robot) & (np.take_along_axis(rows, j[..., None], -1)[..., 0] == y)
+            robot = np.where(hit, self.robot_sorted[x, j], robot)
+            tracker = np.where(hit, self.tracker_sorted[x, j], tracker)
+        miss = np.isnan(robot)
+        if miss.any():
+            r, t = _pair_costs(self.groups, self.model, a[miss], b[miss])
+            robot[miss], tracker[miss] = r, t
+        return robot, tracker
+
+    def cost(self, a: Idx, beta_a: Arr, b: Idx, beta_b: Arr) -> Arr:
+        """Executed cost (s) of the move from group a at β ``beta_a`` into group b at
+        ``beta_b``: the robot and stage moves as executed (:func:`move_time`) + tracker."""
+        robot, tracker = self.robot(a, b)
+        return move_time(robot, stage_move_time(beta_a, beta_b, self.model), self.model) + tracker
+
+
+def _row_search(rows: Idx, y: Idx) -> Idx:
+    """Per row of sorted ``rows`` (…, k), the insertion index of ``y`` (…)."""
+    return np.sum(rows < y[..., None], axis=-1)
+
+
+def _local_search(
     groups: _Groups, model: BenchTimeModel, tour: Idx, forward: NDArray[np.bool_],
-    max_passes: int,
+    nbr: Idx, edges: _Edges, max_rounds: int,
 ) -> tuple[Idx, NDArray[np.bool_]]:
-    """2-opt on the open path of oriented groups (first group fixed): reverse positions
-    i+1..j when the two new transitions cost less than the two old ones (j = i+1 flips one
-    group's sweep)."""
+    """2-opt and Or-opt on the open path of oriented groups (first group fixed), the moves
+    proposed by each group's neighbour list: a 2-opt reverses positions a+1..b (each group's
+    sweep reversed too: exact, a group's inner transitions are symmetric) to make the edge
+    from a group to one of its neighbours; an Or-opt moves a segment of 1–3 groups, as it is or
+    reversed, next to a neighbour of its first or last group. Each round evaluates every such
+    move at once (vectorised) and applies the improving ones whose positions do not overlap,
+    best first; it stops when no move improves (a local optimum of both) or after
+    ``max_rounds``."""
     tour, forward = tour.copy(), forward.copy()
     g = tour.size
-    for _ in range(max_passes):
-        improved = False
-        for i in range(g - 1):
-            entry, exit_ = groups.ends(forward)
-            R, t = groups.R[tour], groups.t[tour]
-            q = groups.joints(tour)
-            b_in, b_out = entry[tour], exit_[tour]
-            j = np.arange(i + 1, g)
-            jn = j[:-1]  # j + 1 exists
+    if g < 3:
+        return tour, forward
+    k = nbr.shape[1]
+    for _ in range(max_rounds):
+        pos = np.empty(g, dtype=np.int64)
+        pos[tour] = np.arange(g)
+        entry, exit_ = groups.ends(forward)
+        b_in, b_out = entry[tour], exit_[tour]
+        E = np.zeros(g + 1)  # E[i]: the move i → i+1 (0 past the end)
+        E[:g - 1] = edges.cost(tour[:-1], b_out[:-1], tour[1:], b_in[1:])
 
-            def qq(k: Idx | int, q: Arr | None = q) -> Arr | None:
-                return None if q is None else q[k]
+        def C(i: Idx, bi: Arr, j: Idx, bj: Arr) -> Arr:
+            """Cost from position i's group at β bi to position j's at bj; 0 where j == g."""
+            jj = np.minimum(j, g - 1)
+            c = edges.cost(tour[i], bi, tour[jj], bj)
+            return np.where(j >= g, 0.0, c)
 
-            old1 = _transition(model, R[i], t[i], b_out[i], R[i + 1], t[i + 1], b_in[i + 1],
-                               qq(i), qq(i + 1))
-            new1 = _transition(model, R[i], t[i], b_out[i], R[j], t[j], b_out[j], qq(i), qq(j))
-            old2 = np.zeros(j.size)
-            new2 = np.zeros(j.size)
-            old2[:-1] = _transition(model, R[jn], t[jn], b_out[jn], R[jn + 1], t[jn + 1],
-                                    b_in[jn + 1], qq(jn), qq(jn + 1))
-            new2[:-1] = _transition(model, R[i + 1], t[i + 1], b_in[i + 1], R[jn + 1],
-                                    t[jn + 1], b_in[jn + 1], qq(i + 1), qq(jn + 1))
-            gain = old1 + old2 - new1 - new2
-            best = int(np.argmax(gain))
-            if gain[best] > 1e-9:
-                jj = int(j[best])
-                seg = slice(i + 1, jj + 1)
+        moves: list[tuple[Arr, Idx, Idx, Idx, Idx]] = []  # gain, kind, x, y, z
+        # 2-opt: the new edge (position i → candidate at p), reversal of (lo+1 .. hi)
+        i = np.repeat(np.arange(g), k)
+        p = pos[nbr[tour].reshape(-1)]
+        lo, hi = np.minimum(i, p), np.maximum(i, p)
+        ok = lo < hi
+        lo, hi = lo[ok], hi[ok]
+        gain = (E[lo] + E[hi] - C(lo, b_out[lo], hi, b_out[hi])
+                - C(lo + 1, b_in[lo + 1], hi + 1, b_in[np.minimum(hi + 1, g - 1)]))
+        moves.append((gain, np.zeros_like(lo), lo, hi, np.zeros_like(lo)))
+        # Or-opt: segment s..e (s ≥ 1) inserted between q and q+1, kind 1 as is, 2 reversed
+        for length in (1, 2, 3):
+            s_all = np.arange(1, g - length + 1)
+            e_all = s_all + length - 1
+            for end_is_start in (True, False):
+                anchor = s_all if end_is_start else e_all
+                c = pos[nbr[tour[anchor]]]  # (S, k) candidate positions
+                s = np.repeat(s_all, k)
+                e = np.repeat(e_all, k)
+                cp = c.reshape(-1)
+                for rev in (False, True):
+                    # start anchor: as is after c / reversed before c; end anchor: as is
+                    # before c / reversed after c
+                    after = end_is_start != rev
+                    q = cp if after else cp - 1
+                    valid = (q >= 0) & ((q < s - 1) | (q > e))
+                    sv, ev, qv = s[valid], e[valid], q[valid]
+                    nxt = np.minimum(ev + 1, g - 1)
+                    remove = (E[sv - 1] + E[ev]
+                              - C(sv - 1, b_out[sv - 1], ev + 1, b_in[nxt]))
+                    qn = np.minimum(qv + 1, g - 1)
+                    if rev:
+                        add = (C(qv, b_out[qv], ev, b_out[ev])
+                               + C(sv, b_in[sv], qv + 1, b_in[qn]))
+                    else:
+                        add = (C(qv, b_out[qv], sv, b_in[sv])
+                               + C(ev, b_out[ev], qv + 1, b_in[qn]))
+                    gain = remove - (add - E[qv])
+                    moves.append((gain, np.full(sv.size, 2 if rev else 1), sv, ev, qv))
+        gains = np.concatenate([m[0] for m in moves])
+        kind = np.concatenate([m[1] for m in moves])
+        xs = np.concatenate([m[2] for m in moves])
+        ys = np.concatenate([m[3] for m in moves])
+        zs = np.concatenate([m[4] for m in moves])
+        good = np.flatnonzero(gains > 1e-9)
+        if good.size == 0:
+            break
+        good = good[np.argsort(-gains[good], kind="stable")]
+        touched = np.zeros(g + 2, dtype=bool)
+        for m in good.tolist():
+            kd, x, y, z = int(kind[m]), int(xs[m]), int(ys[m]), int(zs[m])
+            if kd == 0:
+                a, b = x, y + 1
+            else:
+                a, b = min(x - 1, z), max(y + 1, z + 1)
+            if touched[a:b + 1].any():
+                continue
+            touched[a:b + 1] = True
+            if kd == 0:
+                seg = slice(x + 1, y + 1)
                 tour[seg] = tour[seg][::-1]
                 forward[seg] = ~forward[seg][::-1]
-                improved = True
-        if not improved:
-            break
+                continue
+            seg_t, seg_f = tour[x:y + 1].copy(), forward[x:y + 1].copy()
+            if kd == 2:
+                seg_t, seg_f = seg_t[::-1], ~seg_f[::-1]
+            if z < x:  # insert before the segment: z+1 .. x-1 shift right
+                rest_t, rest_f = tour[z + 1:x].copy(), forward[z + 1:x].copy()
+                n_seg = y - x + 1
+                tour[z + 1:z + 1 + n_seg], forward[z + 1:z + 1 + n_seg] = seg_t, seg_f
+                tour[z + 1 + n_seg:y + 1], forward[z + 1 + n_seg:y + 1] = rest_t, rest_f
+            else:  # after: y+1 .. z shift left
+                rest_t, rest_f = tour[y + 1:z + 1].copy(), forward[y + 1:z + 1].copy()
+                n_rest = z - y
+                tour[x:x + n_rest], forward[x:x + n_rest] = rest_t, rest_f
+                tour[x + n_rest:z + 1], forward[x + n_rest:z + 1] = seg_t, seg_f
     return tour, forward
 
 
@@ -282,15 +422,18 @@ def order_fields(
     method: str = "motion",
     *,
     candidates: int = 16,
-    two_opt_max_groups: int = 1500,
-    two_opt_passes: int = 2,
+    search_candidates: int = 8,
+    max_rounds: int = 200,
 ) -> Idx:
     """A permutation of ``range(len(plan))``: the order in which to visit the fields.
 
     ``method="file"`` keeps the file order; ``"motion"`` groups fields sharing a flange pose,
     sweeps β inside each group and tours the groups (nearest neighbour over ``candidates``
-    KD-tree neighbours, then 2-opt when there are at most ``two_opt_max_groups`` groups). The
-    motion order is returned only when the time model rates it faster than the file order.
+    KD-tree neighbours, then 2-opt and Or-opt on the ``search_candidates`` nearest of each
+    group, at most ``max_rounds`` rounds; 0: the nearest-neighbour tour alone), all on the
+    executed cost (:func:`~bsdf_instrument.timing.move_time`: overlapped moves when the model
+    overlaps them). The motion order is returned only when the time model rates it faster
+    than the file order.
     """
     if method not in METHODS:
         raise ValueError(f"unknown ordering method {method!r}; choose one of {METHODS}")
@@ -304,9 +447,15 @@ def order_fields(
     if len(groups) == 1:
         tour, forward = np.array([start], dtype=np.int64), np.ones(1, dtype=bool)
     else:
-        tour, forward = _nearest_neighbour_tour(groups, time_model, start, max(1, candidates))
-        if len(groups) <= two_opt_max_groups:
-            tour, forward = _two_opt(groups, time_model, tour, forward, two_opt_passes)
+        k = max(1, candidates, search_candidates)
+        nb = _Neighbours.of(groups, time_model, k)
+        tour, forward = _nearest_neighbour_tour(groups, time_model, start, max(1, candidates),
+                                                nb)
+        if max_rounds > 0 and len(groups) > 2:
+            ks = max(1, min(search_candidates, nb.nbr.shape[1]))
+            edges = _Edges(groups, time_model, nb.nbr, nb.robot, nb.tracker)
+            tour, forward = _local_search(groups, time_model, tour, forward, nb.nbr[:, :ks],
+                                          edges, max_rounds)
     order = groups.expand(tour, forward)
     if sequence_time(plan, order, time_model) < sequence_time(plan, file_order, time_model):
         return order

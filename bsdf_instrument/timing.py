@@ -1,11 +1,12 @@
 """How long a measurement takes on the bench: a kinematic time model of robot, stage and readings.
 
 A point of an acquisition costs the robot move to its flange pose and the stage move to its β —
-the two move at the same time, so the slower one counts — then the readings: the radiometer
-integration and, optionally after a robot move, a tracker measurement of the sample frame S3
-(the acquire phase does not re-measure S3; a validation run does). A move that
-does not change the commanded value (below ``*_min_move_*``) costs nothing: no motion, no settling
-and no new tracker measurement.
+the two move at the same time where the keep-out check of both moving together passes, so the
+slower one counts (``overlap_moves``; else one after the other, robot + stage) — then the
+readings: the radiometer integration and, optionally after a robot move, a tracker measurement
+of the sample frame S3 (the acquire phase does not re-measure S3; a validation run does).
+A move that does not change the commanded value (below ``*_min_move_*``) costs nothing: no
+motion, no settling and no new tracker measurement.
 
 Moves follow trapezoidal velocity profiles (constant acceleration up to the speed limit, cruise,
 symmetric deceleration). With an arm (``BenchTimeModel.arm``, the bench file's ``arm:``) a robot
@@ -78,6 +79,11 @@ class BenchTimeModel:
     robot_joint_speed_rad_s: float = 1.05
     robot_joint_accel_rad_s2: float = 1.4
     arm: ArmSetup | None = None
+    #: the robot and the stage move at the same time (the acquire phase overlaps them where the
+    #: keep-out check of both moving together passes, :meth:`MotionGuard.verify_plan`); False:
+    #: robot first, then the stage (closed-loop fine control, a back end that cannot start a
+    #: move without waiting for it)
+    overlap_moves: bool = True
 
     def __post_init__(self) -> None:
         for name in ("robot_joint_speed_rad_s", "robot_joint_accel_rad_s2",
@@ -297,14 +303,27 @@ def stage_move_time(
     return np.where(d > model.stage_min_move_rad, move + model.stage_settle_s, 0.0)
 
 
+def move_time(robot_s: ArrayLike, stage_s: ArrayLike, model: BenchTimeModel = DEFAULT_TIME_MODEL,
+              overlap: ArrayLike | None = None) -> Arr:
+    """Duration (s) of a robot move and a stage move as they are executed: max(robot, stage)
+    where they overlap (``model.overlap_moves`` and, per move, ``overlap``: the keep-out check
+    of both moving together passed), robot + stage where they run one after the other."""
+    r, s = np.asarray(robot_s, float), np.asarray(stage_s, float)
+    if not model.overlap_moves:
+        return r + s
+    if overlap is None:
+        return np.maximum(r, s)
+    return np.where(np.asarray(overlap, dtype=bool), np.maximum(r, s), r + s)
+
+
 def point_time(
     robot_s: ArrayLike, stage_s: ArrayLike, robot_moved: ArrayLike,
-    model: BenchTimeModel = DEFAULT_TIME_MODEL,
+    model: BenchTimeModel = DEFAULT_TIME_MODEL, overlap: ArrayLike | None = None,
 ) -> Arr:
-    """Cost (s) of one point: max(robot, stage) (concurrent moves) + the radiometer reading + a
+    """Cost (s) of one point: the moves (:func:`move_time`) + the radiometer reading + a
     tracker measurement of S3 where the robot moved (if the model tracks after moves)."""
     moved = np.asarray(robot_moved, dtype=bool) & model.track_after_robot_move
-    return (np.maximum(np.asarray(robot_s, float), np.asarray(stage_s, float)) + model.read_s
+    return (move_time(robot_s, stage_s, model, overlap) + model.read_s
             + np.where(moved, model.tracker_measure_s, 0.0))
 
 

@@ -254,15 +254,7 @@ class ESP301Stage(DriverFactoryMixin, RotationStage):
             self._target_rad = angle
             if not wait:
                 return angle
-            pos = self._wait_done(timeout or self.move_timeout_s, what="move")
-            if abs(pos - angle) > self.tolerance_rad:
-                raise MotionError(
-                    f"axis {self.axis} settled at {pos:.6f} rad, {pos - angle:+.2e} rad from the "
-                    f"target {angle:.6f} rad (tolerance {self.tolerance_rad:.1e})",
-                    instrument=self.name, address=self.address,
-                    hint="the move was stopped or the stage stalls; check it and home again",
-                )
-            return pos
+            return self.wait(timeout)
 
     def position(self) -> float:
         with self.lock:
@@ -279,17 +271,30 @@ class ESP301Stage(DriverFactoryMixin, RotationStage):
         return reply == "0"
 
     def wait(self, timeout: float | None = None) -> float:
+        """``MD?`` until the axis is done; the settled position, refused (MotionError) when it
+        is off the last target by more than ``tolerance_rad`` (a stopped or stalled move)."""
         with self.lock:
-            return self._wait_done(timeout or self.move_timeout_s, what="move")
+            pos = self._wait_done(timeout or self.move_timeout_s, what="move")
+            angle = self._target_rad
+            if angle is not None and abs(pos - angle) > self.tolerance_rad:
+                raise MotionError(
+                    f"axis {self.axis} settled at {pos:.6f} rad, {pos - angle:+.2e} rad from the "
+                    f"target {angle:.6f} rad (tolerance {self.tolerance_rad:.1e})",
+                    instrument=self.name, address=self.address,
+                    hint="the move was stopped or the stage stalls; check it and home again",
+                )
+            return pos
 
     def stop(self) -> None:
         """Decelerated stop (``ST``)."""
         with self.lock:
+            self._target_rad = None  # a stopped move has no target to settle on
             self._command(f"{self.axis}ST")
 
     def abort(self) -> None:
         """Immediate abort (``AB``): no deceleration, use only when stopping is not enough."""
         with self.lock:
+            self._target_rad = None
             self._command(f"{self.axis}AB")
 
     def errors(self) -> list[str]:

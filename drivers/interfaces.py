@@ -277,6 +277,41 @@ class RobotController(Instrument):
                           hint="the plan needs a joint move (an unwinding of a joint); use a "
                                "back end with move_joint or widen the sequence's azimuths")
 
+    #: True when :meth:`start_move` returns while the arm moves, so the sequencer may turn the
+    #: stage meanwhile; False (this default): it makes the whole move, and overlapping gains
+    #: nothing (the acquire phase then moves in sequence and its time model says so)
+    concurrent_moves: ClassVar[bool] = False
+
+    def start_move(
+        self,
+        pose: Pose,
+        *,
+        near: ArrayLike | None = None,
+        speed: float | None = None,
+        acceleration: float | None = None,
+        timeout: float | None = None,
+    ) -> None:
+        """Start a linear move to ``pose`` (with ``near``: a joint move, :meth:`move_joint`);
+        :meth:`wait_move` waits for it and returns the settled pose, raising what the blocking
+        move raises. One move at a time. This default makes the whole move now."""
+        if near is None:
+            done = self.move_to(pose, speed=speed, acceleration=acceleration, timeout=timeout)
+        else:
+            done = self.move_joint(pose, near=near, speed=speed, acceleration=acceleration,
+                                   timeout=timeout)
+        self._started_move = done
+
+    def wait_move(self) -> Pose:
+        """Wait for the move :meth:`start_move` started; return its settled actual pose."""
+        done: Pose | None = getattr(self, "_started_move", None)
+        if done is None:
+            from drivers.errors import MotionError
+
+            raise MotionError("wait_move without a started move", instrument=self.name,
+                              address=self.address)
+        self._started_move = None
+        return done
+
     def joints(self) -> NDArray[np.float64] | None:
         """The arm's actual joint positions (6, rad); None when the back end cannot tell."""
         return None

@@ -388,14 +388,48 @@ class URRobot(DriverFactoryMixin, RobotController):
         acceleration: float | None = None,
         timeout: float | None = None,
     ) -> Pose:
-        v = self._motion_value(speed, self.speed, "speed")
-        a = self._motion_value(acceleration, self.acceleration, "acceleration")
+        self.start_move(pose, speed=speed, acceleration=acceleration, timeout=timeout)
+        return self.wait_move()
+
+    #: ``movel``/``movej`` run on the controller after the script is sent: the driver returns
+    #: at once and :meth:`wait_move` polls the RTDE pose until it settles
+    concurrent_moves = True
+
+    def start_move(self, pose: Pose, *, near: ArrayLike | None = None,
+                   speed: float | None = None, acceleration: float | None = None,
+                   timeout: float | None = None) -> None:
+        """Send the move (``movel``, or with ``near`` ``movej`` to the IK nearest it) and return
+        while the arm moves; :meth:`wait_move` settles it (timeout from now)."""
+        if near is not None:
+            q_near = self._near(near)
+            v = self._motion_value(speed, self.joint_speed, "speed")
+            a = self._motion_value(acceleration, self.joint_acceleration, "acceleration")
+        else:
+            v = self._motion_value(speed, self.speed, "speed")
+            a = self._motion_value(acceleration, self.acceleration, "acceleration")
         limit = self._motion_value(timeout, self.move_timeout, "timeout")
         target6 = np.concatenate([pose.translation, pose.rotvec])
         with self.lock:
             self._ready_to_move()
-            self._send_script(format_movel(target6, a=a, v=v))
-            return self._settle(pose, limit)
+            if near is None:
+                self._send_script(format_movel(target6, a=a, v=v))
+                self._pending_move = (pose, self.clock.monotonic() + limit, limit, None, None)
+            else:
+                self._send_script(format_movej_ik(target6, q_near, a=a, v=v))
+                self._pending_move = (pose, self.clock.monotonic() + limit, limit,
+                                      self._stop_joints, lambda st: self._on_turn_of(st, q_near))
+
+    def wait_move(self) -> Pose:
+        """Poll until the started move has settled on its pose (:meth:`_settle`); a protective
+        stop raises, a timeout stops the arm and raises MotionTimeout."""
+        pending = getattr(self, "_pending_move", None)
+        if pending is None:
+            raise MotionError("wait_move without a started move", instrument=self.name,
+                              address=self.address)
+        self._pending_move = None
+        pose, deadline, limit, stop, accept = pending
+        with self.lock:
+            return self._settle(pose, limit, stop, accept, deadline=deadline)
 
     def _ready_to_move(self) -> None:
         """Raise unless the safety mode lets the arm move and the robot mode is RUNNING."""
@@ -429,16 +463,9 @@ class URRobot(DriverFactoryMixin, RobotController):
         """``movej(get_inverse_kin(pose, qnear=near), a, v)``; settles on ``pose`` like
         :meth:`move_to` (``speed`` rad/s, ``acceleration`` rad/s² of the leading joint,
         defaults ``joint_speed``/``joint_acceleration``); a timeout sends ``stopj``."""
-        q_near = self._near(near)
-        v = self._motion_value(speed, self.joint_speed, "speed")
-        a = self._motion_value(acceleration, self.joint_acceleration, "acceleration")
-        limit = self._motion_value(timeout, self.move_timeout, "timeout")
-        target6 = np.concatenate([pose.translation, pose.rotvec])
-        with self.lock:
-            self._ready_to_move()
-            self._send_script(format_movej_ik(target6, q_near, a=a, v=v))
-            return self._settle(pose, limit, self._stop_joints,
-                                lambda st: self._on_turn_of(st, q_near))
+        self.start_move(pose, near=near, speed=speed, acceleration=acceleration,
+                        timeout=timeout)
+        return self.wait_move()
 
     @staticmethod
     def _on_turn_of(state: RobotState, near: NDArray[np.float64]) -> bool:
@@ -506,11 +533,14 @@ class URRobot(DriverFactoryMixin, RobotController):
         return v
 
     def _settle(self, target: Pose, limit: float, stop: Callable[[], None] | None = None,
-                accept: Callable[[RobotState], bool] | None = None) -> Pose:
+                accept: Callable[[RobotState], bool] | None = None, *,
+                deadline: float | None = None) -> Pose:
         """Poll until the pose has been within the tolerances (and ``accept`` of the state
-        true) for ``settle_samples`` polls; on timeout ``stop`` (default :meth:`stop`) and
-        raise MotionTimeout."""
-        deadline = self.clock.monotonic() + limit
+        true) for ``settle_samples`` polls; on timeout (``limit`` s from now, or at
+        ``deadline`` on the driver's clock) ``stop`` (default :meth:`stop`) and raise
+        MotionTimeout."""
+        if deadline is None:
+            deadline = self.clock.monotonic() + limit
         inside = 0
         while True:
             state = self.state()

@@ -54,6 +54,7 @@ from bsdf_instrument.ordering import order_fields
 from bsdf_instrument.planning import FieldPlan, plan_fields
 from bsdf_instrument.timing import (
     BenchTimeModel,
+    move_time,
     robot_path_times,
     stage_move_time,
 )
@@ -65,6 +66,7 @@ from sequences.phases.common import (
     motion_guard,
     move_robot,
     move_stage,
+    move_together,
     park_pose,
     robot_joints,
 )
@@ -221,10 +223,13 @@ def subplan(plan: FieldPlan, idx: np.ndarray) -> FieldPlan:
 
 
 def phase_point_times(plan: FieldPlan, order: np.ndarray, model: BenchTimeModel,
-                      start: tuple[np.ndarray, np.ndarray, float] | None = None) -> np.ndarray:
-    """Predicted seconds of each point visited in ``order`` as this phase moves: the robot move,
-    *then* the stage move (the phase does not overlap them), then the reading. The first point
-    moves from ``start`` (flange rotation, translation, β), or is taken as reached."""
+                      start: tuple[np.ndarray, np.ndarray, float] | None = None, *,
+                      overlap: np.ndarray | None = None) -> np.ndarray:
+    """Predicted seconds of each point visited in ``order`` as this phase moves: the robot and
+    the stage moves (:func:`~bsdf_instrument.timing.move_time`: together, max(robot, stage),
+    where ``overlap[k]`` and ``model.overlap_moves``; robot then stage elsewhere — ``overlap``
+    None: every move as the model says), then the reading. The first point moves from
+    ``start`` (flange rotation, translation, β), or is taken as reached."""
     idx = np.asarray(order, dtype=np.int64)
     if idx.size == 0:
         return np.zeros(0)
@@ -235,7 +240,11 @@ def phase_point_times(plan: FieldPlan, order: np.ndarray, model: BenchTimeModel,
         b = np.concatenate([[start[2]], b])
     robot = np.asarray(robot_path_times(R, t, model), float)  # joints follow the path
     stage = np.asarray(stage_move_time(b[:-1], b[1:], model), float)
-    moves = robot + stage
+    ov = None
+    if overlap is not None:
+        ov = np.asarray(overlap, dtype=bool)
+        ov = ov if start is not None else ov[1:]
+    moves = move_time(robot, stage, model, ov)
     if start is None:
         moves = np.concatenate([[0.0], moves])
     return moves + model.read_s
@@ -357,13 +366,10 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
         model = dataclasses.replace(model, track_after_robot_move=True)  # ≥ 1 S3 per field
         ctx.summary.setdefault("closed_loop", {"fields": 0, "within": 0, "moves": 0,
                                                "tries": 0})
+    if loop is not None or not getattr(ctx.instrument("robot"), "concurrent_moves", False):
+        model = dataclasses.replace(model, overlap_moves=False)  # robot, then stage
     visit = visiting_order(plan, todo, model, method)
     park = park_pose(ctx)
-    forecast = phase_point_times(plan, visit, model, (park.rotation, park.origin, 0.0))
-    file_s = phase_point_times(plan, np.asarray(todo, dtype=np.int64), model,
-                               (park.rotation, park.origin, 0.0))
-    ctx.log.info("acquisition_order", method=method, fields=int(visit.size),
-                 predicted_s=float(forecast.sum()), file_order_predicted_s=float(file_s.sum()))
     every_min = float(params.get("reference", {}).get("every_min", DEFAULT_REFERENCE_EVERY_MIN))
     source = SourceReference(ctx, phase, every_min * 60.0, optics.source_drift_rel_per_h)
     if todo:
@@ -373,15 +379,28 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
     angles, betas = fields.tolist(), plan.beta.tolist()
     controls, rel_angles, d_angles = control.tolist(), rel_angle.tolist(), d_angle.tolist()
     bar = ctx.progress(phase.key, len(fields), len(done))
-    bar.set_forecast(forecast, ctx.clock.monotonic,
-                     "twin time" if twin is not None else "bench time")
     loop_start = time.perf_counter()
     guard = motion_guard(ctx)
+    overlap = np.zeros(visit.size, dtype=bool)  # moves robot and stage make together
     if guard is not None and visit.size:  # every move of the order at once, measured geometry
         verified = guard.verify_plan(ctx, plan.flange_rotation_s1[visit],
                                      plan.flange_translation_s1[visit], plan.beta[visit],
                                      plan.corrections(visit))
-        ctx.log.info("acquisition_moves_verified", moves=int(visit.size), clear=verified)
+        vp = guard.plan
+        if vp is not None and vp.overlap is not None and model.overlap_moves:
+            overlap = np.array(vp.overlap, dtype=bool)
+        ctx.log.info("acquisition_moves_verified", moves=int(visit.size), clear=verified,
+                     overlapped=int(overlap.sum()))
+    # the forecast: what the loop executes (robot and stage together where verified clear);
+    # the first move goes from where the reference left the sample (the park, β = 0)
+    forecast = phase_point_times(plan, visit, model, (park.rotation, park.origin, 0.0),
+                                 overlap=overlap)
+    file_s = phase_point_times(plan, np.asarray(todo, dtype=np.int64), model,
+                               (park.rotation, park.origin, 0.0))
+    ctx.log.info("acquisition_order", method=method, fields=int(visit.size),
+                 predicted_s=float(forecast.sum()), file_order_predicted_s=float(file_s.sum()))
+    bar.set_forecast(forecast, ctx.clock.monotonic,
+                     "twin time" if twin is not None else "bench time")
     try:
         _acquire_points(ctx, phase, plan, visit, source, samples, omega, angles, betas,
                         controls, rel_angles, d_angles, bar, loop=loop, sigma_t=control0,
@@ -423,7 +442,11 @@ def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
             if source.due():
                 source.measure()
             ref = source.ref
-            move_robot(ctx, *plan.pose(i), planned=k, correction=plan.correction(i))
+            # robot and stage together where verified clear, else robot, then stage
+            beta = None if loop is not None else move_together(
+                ctx, *plan.pose(i), betas[i], planned=k, correction=plan.correction(i))
+            if beta is None:
+                move_robot(ctx, *plan.pose(i), planned=k, correction=plan.correction(i))
             control_i = controls[i]
             if loop is not None:  # measure S3, correct until within tolerance
                 res = closed_loop.settle(ctx, plan, i, loop, sigma_t=sigma_t)
@@ -441,7 +464,8 @@ def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
                                     error_arcsec=float(np.linalg.norm(res.measured_s0)) / ARCSEC,
                                     moves=res.moves)
             joints = robot_joints(ctx)
-            beta = move_stage(ctx, betas[i], planned=k)
+            if beta is None:
+                beta = move_stage(ctx, betas[i], planned=k)
             mean, sem, n, t = _read(ctx, samples)
             s_scat = mean - ref["s_dark"]
             s_scat_std = math.hypot(sem, ref["s_dark_std"])

@@ -15,6 +15,7 @@ inflated by their spacing), so either passing means the move is clear."""
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -34,6 +35,7 @@ from bsdf_instrument.limits import (
     check_pose,
     check_speed,
     check_stage,
+    overlap_clearance,
     raise_if,
     sweep_clearance,
 )
@@ -134,6 +136,22 @@ class VerifiedPlan:
     joints: Arr | None = None
     #: which robot moves are unwinding joint moves (``move_joint`` to ``joints[k]``)
     joint_move: NDArray[np.bool_] | None = None
+    #: per command, whether the robot move from the previous command's pose (``start`` for
+    #: command 0) and the stage move may run at the same time: the keep-out of both moving
+    #: together (:func:`~bsdf_instrument.limits.overlap_clearance`) passed (None: not checked)
+    overlap: NDArray[np.bool_] | None = None
+    #: the flange pose held when the plan was verified (command 0 moves from it)
+    start: tuple[Arr, Arr] | None = None
+
+    def overlaps(self, k: int, flange: tuple[Arr, Arr] | None) -> bool:
+        """Command k may move robot and stage together, the robot starting from ``flange``
+        (the pose held now) — exactly the start it was verified from."""
+        if self.overlap is None or not (0 <= k < len(self.ok)) or not self.overlap[k]:
+            return False
+        start = self.start if k == 0 else (self.rotation[k - 1], self.translation[k - 1])
+        return bool(flange is not None and start is not None
+                    and np.asarray(flange[0], float).tobytes() == start[0].tobytes()
+                    and np.asarray(flange[1], float).tobytes() == start[1].tobytes())
 
     def matches(self, k: int, rotation: Arr, translation: Arr, beta_from: float,
                 correction: tuple[Arr, Arr] | None = None) -> bool:
@@ -290,9 +308,36 @@ class MotionGuard:
                 if v.index is not None:
                     ok[v.index] = False
             joints, joint_move = res.joints, res.joint_move
+        overlap, start = self._overlap(char, R, t, b_from, b, ok, joint_move)
         self.plan = VerifiedPlan(char, self.limits, R, t, b_from, b, ok, rc, tc, joints,
-                                 joint_move)
+                                 joint_move, overlap, start)
         return int(ok.sum())
+
+    def _overlap(self, char: Any, R: Arr, t: Arr, b_from: Arr, b: Arr, ok: NDArray[np.bool_],
+                 joint_move: NDArray[np.bool_] | None
+                 ) -> tuple[NDArray[np.bool_] | None, tuple[Arr, Arr] | None]:
+        """Which verified commands may move the robot (straight, from the previous pose) and the
+        stage at the same time: a keep-out is configured and the sweep of both together is
+        clear (:func:`overlap_clearance`). Command 0 starts from the pose held now (none
+        known: in sequence). An unwinding joint move always runs alone."""
+        n = len(b)
+        if self.limits.keep_out is None or n == 0:
+            return None, None
+        start = None if self.flange is None else (
+            np.array(self.flange[0], float), np.array(self.flange[1], float))
+        Ra = np.concatenate([(np.eye(3) if start is None else start[0])[None], R[:-1]])
+        ta = np.concatenate([(np.zeros(3) if start is None else start[1])[None], t[:-1]])
+        cand = ok.copy()
+        cand[0] &= start is not None
+        if joint_move is not None:
+            cand &= ~np.asarray(joint_move, bool)
+        overlap = np.zeros(n, dtype=bool)
+        if cand.any():
+            c = overlap_clearance(self.limits, char, Ra[cand], ta[cand], R[cand], t[cand],
+                                  b_from[cand], b[cand])
+            overlap[cand] = np.isfinite(c) & (c >= 0)
+        overlap.setflags(write=False)
+        return overlap, start
 
     def _joint_checked(self) -> bool:
         return self.arm is not None and self.limits.joints is not None
@@ -360,6 +405,25 @@ class MotionGuard:
             found += self._keep_out(char, s3, fo, self.beta, self.beta)
         self.checked += 1
         raise_if(found)
+
+    def check_together(self, ctx: RunContext, rotation: Arr, translation: Arr, beta: float, *,
+                       planned: int, correction: tuple[Arr, Arr] | None = None) -> bool:
+        """Whether command ``planned`` may move the robot to (rotation, translation) and the
+        stage to ``beta`` at the same time: it is that verified command (pose, correction,
+        β, from its verified β and, for the robot, from its verified start pose) and the
+        keep-out of both moving together passed (:attr:`VerifiedPlan.overlap`). True counts
+        both moves checked; False checks nothing (the caller moves in sequence)."""
+        plan = self._verified(ctx, planned)
+        if (plan is None or self.beta is None
+                or not plan.overlaps(planned, self.flange)
+                or not plan.matches(planned, rotation, translation, self.beta, correction)
+                or float(beta) != plan.beta[planned]):
+            return False
+        self.checked += 2
+        self.verified_moves += 2
+        self.next_joints = None if plan.joints is None else plan.joints[planned]
+        self.next_joint_move = False  # an unwinding move is never overlapped
+        return True
 
     def check_stage(self, ctx: RunContext, beta: float, *, planned: int | None = None) -> None:
         """Full check of turning the stage to ``beta`` with the current pose held — or, when
@@ -515,6 +579,57 @@ def move_stage(ctx: RunContext, beta: float, *, planned: int | None = None) -> f
         got = float(stage.move_to(float(beta), wait=True))
         if guard is not None:
             guard.beta = float(beta)
+    ctx.checkpoint()
+    return got
+
+
+def move_together(ctx: RunContext, rotation: Arr, translation: Arr, beta: float, *,
+                  planned: int, correction: tuple[Arr, Arr] | None = None) -> float | None:
+    """Move the robot (straight, to the flange pose) and the stage (to ``beta``) at the same
+    time, when command ``planned`` of the guard's verified plan may
+    (:meth:`MotionGuard.check_together`: the keep-out of both moving together, any timing)
+    and the robot's back end starts a move without waiting (``concurrent_moves``). Returns
+    the stage's settled β, or None when they may not — nothing was moved, the caller moves
+    in sequence (:func:`move_robot`, then :func:`move_stage`).
+
+    Safety: a fault in either move (a protective stop, a stage following error or limit, a
+    timeout, an abort) stops both, then raises; the guard then knows neither pose nor β, so
+    every later move gets the full check. The check covered every robot pose along the move
+    with every stage angle along the sweep, so wherever either one stops, the other was clear."""
+    robot, stage = ctx.instrument("robot"), ctx.instrument("stage")
+    guard = motion_guard(ctx)
+    if guard is None or not getattr(robot, "concurrent_moves", False):
+        return None
+    ctx.checkpoint()
+    if not guard.check_together(ctx, rotation, translation, beta, planned=planned,
+                                correction=correction):
+        return None
+    target_joints = guard.next_joints
+    guard.flange = guard.beta = None  # unknown while moving: a failed move leaves neither
+    guard.joints = None
+    pose = Pose(rotation, translation)
+    if target_joints is not None and guard.controller_ik is not False:
+        with logs.bound(instrument="robot"):
+            _ask_controller_ik(ctx, guard, robot, pose, target_joints)
+    ctx.log.debug("robot_move", joint_move=False)
+    ctx.log.debug("stage_move", beta_deg=math.degrees(beta), overlapped=True)
+    try:
+        with logs.bound(instrument="robot"):
+            robot.start_move(pose)
+        with logs.bound(instrument="stage"):
+            stage.move_to(float(beta), wait=False)
+        with logs.bound(instrument="robot"):
+            robot.wait_move()
+        with logs.bound(instrument="stage"):
+            got = float(stage.wait())
+    except BaseException:
+        for inst in (robot, stage):
+            with contextlib.suppress(Exception):
+                inst.stop()
+        raise
+    guard.flange = (np.asarray(rotation, float), np.asarray(translation, float))
+    guard.joints = target_joints
+    guard.beta = float(beta)
     ctx.checkpoint()
     return got
 

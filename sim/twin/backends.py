@@ -14,6 +14,7 @@ the twin's systematic and non-repeatable errors are only visible to the tracker.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -143,6 +144,20 @@ class SimTracker(_SimBase, LaserTracker):
         """Measurements are atomic on the twin: nothing to stop."""
 
 
+@dataclass(frozen=True)
+class _Move:
+    """A twin robot move: from where, to where (and joints), how long, started when, and
+    whether an armed protective stop strikes it."""
+
+    start: Frame
+    target: Frame
+    q: Any
+    duration: float
+    started: float
+    fault: bool
+    timeout: float | None
+
+
 class SimRobot(_SimBase, RobotController):
     """Moves the twin's flange; the controller reports the commanded pose."""
 
@@ -152,6 +167,7 @@ class SimRobot(_SimBase, RobotController):
         self._powered = False
         self._fault: str | None = None
         self._armed: set[str] = set()
+        self._pending: _Move | None = None
 
     def _connect(self) -> None:
         pass
@@ -186,6 +202,9 @@ class SimRobot(_SimBase, RobotController):
         """``movej`` to the nominal IK solution of ``pose`` nearest ``near`` (each joint's 2π
         copy nearest it, stepped inside the limits), timed in joint space; ``speed`` rad/s replaces
         the twin's joint speed cap (``robot.joint_speed_deg_s``)."""
+        return self._move(pose, self._check_joint_move(near), speed, acceleration, timeout)
+
+    def _check_joint_move(self, near: ArrayLike) -> Any:
         q_near = np.asarray(near, float)
         if q_near.shape != (6,) or not np.all(np.isfinite(q_near)):
             raise MotionError(f"move_joint near must be 6 finite joint angles (rad), got {near!r}",
@@ -194,11 +213,45 @@ class SimRobot(_SimBase, RobotController):
             raise MotionError("this twin's bench has no arm: no joint moves",
                               instrument=self.name, address=self.address,
                               hint="add an arm: section to the bench file")
-        return self._move(pose, q_near, speed, acceleration, timeout)
+        return q_near
+
+    #: a started move runs in twin time while the stage turns (:meth:`start_move`)
+    concurrent_moves = True
+
+    def start_move(self, pose: Pose, *, near: ArrayLike | None = None,
+                   speed: float | None = None, acceleration: float | None = None,
+                   timeout: float | None = None) -> None:
+        """Check and time the move, and return at once; the twin's clock runs on while the
+        stage moves and :meth:`wait_move` sleeps the rest of it (the move lands then,
+        atomically, or its armed fault strikes)."""
+        if near is not None:
+            self._check_joint_move(near)
+        with self.lock:
+            if self._pending is not None:
+                raise MotionError("a move is in progress: wait_move() first",
+                                  instrument=self.name, address=self.address)
+            self._pending = self._begin(pose, near, speed, acceleration, timeout)
+
+    def wait_move(self) -> Pose:
+        with self.lock:
+            pending, self._pending = self._pending, None
+            if pending is None:
+                raise MotionError("wait_move without a started move", instrument=self.name,
+                                  address=self.address)
+            return self._end(pending)
 
     def _move(self, pose: Pose, near: ArrayLike | None, speed: float | None,
               acceleration: float | None, timeout: float | None) -> Pose:
         """A linear move (``near`` None) or a joint move to the solution nearest ``near``."""
+        with self.lock:
+            if self._pending is not None:
+                raise MotionError("a move is in progress: wait_move() first",
+                                  instrument=self.name, address=self.address)
+            return self._end(self._begin(pose, near, speed, acceleration, timeout))
+
+    def _begin(self, pose: Pose, near: ArrayLike | None, speed: float | None,
+               acceleration: float | None, timeout: float | None) -> _Move:
+        """The move's checks, target joints and duration, from now (nothing moves yet)."""
         with self.lock:
             for label, v in (("speed", speed), ("acceleration", acceleration),
                              ("timeout", timeout)):
@@ -240,24 +293,35 @@ class SimRobot(_SimBase, RobotController):
                 if speed is not None:
                     rp = type(rp)(**{**rp.__dict__, "linear_speed_m_s": speed})
                 duration = float(timing.robot_move_s(rp, angle, dist))
-            if "protective_stop" in self._armed:
-                self._armed.discard("protective_stop")
-                part = Frame(start.rotation, start.origin + 0.1 * (target.origin - start.origin),
-                             "S2", "S1")
-                self.twin.clock.sleep(0.1 * duration)
-                self.twin.move_robot(part)
-                self._fault = "PROTECTIVE_STOP"
-                raise ProtectiveStop("PROTECTIVE_STOP during the move", instrument=self.name,
-                                     address=self.address, hint="make the cell safe, reset_fault")
-            if timeout is not None and duration > timeout:
-                self.twin.clock.sleep(timeout)
-                from drivers.errors import MotionTimeout
+            fault = "protective_stop" in self._armed
+            self._armed.discard("protective_stop")
+            return _Move(start, target, q, float(duration), self.twin.clock.monotonic(), fault,
+                         timeout)
 
-                raise MotionTimeout(f"move needs {duration:.1f} s > timeout {timeout} s",
-                                    instrument=self.name, address=self.address)
-            self.twin.clock.sleep(duration)
-            self.twin.move_robot(target, q)
-            return self._pose(target)
+    def _end(self, m: _Move) -> Pose:
+        """Sleep the rest of the move in twin time, then land it (or its fault, or timeout)."""
+        def sleep_until(t: float) -> None:
+            left = m.started + t - self.twin.clock.monotonic()
+            if left > 0:
+                self.twin.clock.sleep(left)
+
+        if m.fault:
+            part = Frame(m.start.rotation,
+                         m.start.origin + 0.1 * (m.target.origin - m.start.origin), "S2", "S1")
+            sleep_until(0.1 * m.duration)
+            self.twin.move_robot(part)
+            self._fault = "PROTECTIVE_STOP"
+            raise ProtectiveStop("PROTECTIVE_STOP during the move", instrument=self.name,
+                                 address=self.address, hint="make the cell safe, reset_fault")
+        if m.timeout is not None and m.duration > m.timeout:
+            sleep_until(m.timeout)
+            from drivers.errors import MotionTimeout
+
+            raise MotionTimeout(f"move needs {m.duration:.1f} s > timeout {m.timeout} s",
+                                instrument=self.name, address=self.address)
+        sleep_until(m.duration)
+        self.twin.move_robot(m.target, m.q)
+        return self._pose(m.target)
 
     def _joints_for(self, target: Frame, near: ArrayLike | None) -> Any:
         """The target joints: a linear move keeps every joint's turn (a pose whose joints it
@@ -313,10 +377,17 @@ class SimRobot(_SimBase, RobotController):
         return self._pose(self.twin.flange_cmd)
 
     def is_moving(self) -> bool:
-        return False
+        m = self._pending
+        return m is not None and self.twin.clock.monotonic() < m.started + m.duration
 
     def stop(self) -> None:
-        """Moves complete atomically in twin time: nothing is in progress."""
+        """Stop a started move: moves land atomically in twin time, so the arm stays at the
+        pose it started from (a move already over lands); nothing else is in progress."""
+        with self.lock:
+            m, self._pending = self._pending, None
+            if m is not None and not m.fault and self.twin.clock.monotonic() >= (
+                    m.started + m.duration):
+                self.twin.move_robot(m.target, m.q)
 
     def fault(self) -> str | None:
         return self._fault

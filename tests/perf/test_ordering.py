@@ -127,7 +127,7 @@ def test_two_opt_never_lengthens_the_nearest_neighbour_tour() -> None:
     rng = np.random.default_rng(8)
     f = grid([0, 20, 45], [0], np.arange(10, 71, 15), np.sort(rng.uniform(0, 360, 7)))
     plan = plan_of(f)
-    nn_only = order_fields(plan, MODEL, two_opt_max_groups=0)
+    nn_only = order_fields(plan, MODEL, max_rounds=0)
     improved = order_fields(plan, MODEL)
     assert is_permutation(nn_only, len(plan)) and is_permutation(improved, len(plan))
     assert sequence_time(plan, improved, MODEL) <= sequence_time(plan, nn_only, MODEL) + 1e-9
