@@ -15,11 +15,17 @@ the tour optimises the time the arm really takes):
 1. group fields whose commanded poses coincide (within the time model's no-move thresholds);
    inside a group the stage sweeps β monotonically, up or down (boustrophedon), entering at the
    end nearest to where the stage is;
-2. order the groups by a greedy nearest-neighbour tour on the time model's transition cost
-   (max(robot, stage) [+ tracker]), candidates proposed by a KD-tree on an embedding (joints over
-   their speeds with an arm, else the pose) so that 100 000 groups need no N×N matrix;
+2. order the groups by a greedy nearest-neighbour tour on the time model's transition cost as
+   the phase executes it (:func:`~bsdf_instrument.timing.move_time`: max(robot, stage) where
+   robot and stage move together, robot + stage where in sequence [+ tracker]), candidates
+   proposed by a KD-tree on an embedding (joints over their speeds with an arm, else the pose)
+   so that 100 000 groups need no N×N matrix;
 3. improve the tour by 2-opt segment reversals (exact for oriented groups: reversing a segment
-   reverses each group's sweep and keeps its inner transitions) when the groups are few enough;
+   reverses each group's sweep and keeps its inner transitions) and Or-opt segment moves, both
+   proposed by each group's nearest neighbours (robot times tabled once for
+   :data:`TABLE_NEIGHBOURS` of them), evaluated all at once per round and applied in
+   independent sets; after the first round only the groups whose tour neighbours changed
+   propose moves (don't-look bits). Every size gets it: the work per round is O(G·k);
 4. keep the file order instead if the time model says it is not slower (so the result is never
    worse than the file).
 
@@ -53,6 +59,8 @@ Arr = NDArray[np.float64]
 Idx = NDArray[np.int64]
 
 METHODS = ("motion", "file")
+#: neighbours per group whose robot times are tabled (the local search makes edges to these)
+TABLE_NEIGHBOURS = 40
 
 
 def pose_groups(plan: FieldPlan, model: BenchTimeModel = DEFAULT_TIME_MODEL) -> Idx:
@@ -144,9 +152,10 @@ class _Groups:
     def __len__(self) -> int:
         return int(self.lo.size)
 
-    def ends(self, forward: NDArray[np.bool_]) -> tuple[Arr, Arr]:
-        """(entry β, exit β) per group for the given sweep directions."""
-        return np.where(forward, self.lo, self.hi), np.where(forward, self.hi, self.lo)
+    def ends(self, tour: Idx, forward: NDArray[np.bool_]) -> tuple[Arr, Arr]:
+        """(entry β, exit β) per tour position, ``forward[p]`` the sweep of ``tour[p]``."""
+        lo, hi = self.lo[tour], self.hi[tour]
+        return np.where(forward, lo, hi), np.where(forward, hi, lo)
 
     def expand(self, tour: Idx, forward: NDArray[np.bool_]) -> Idx:
         parts = []
@@ -264,46 +273,44 @@ def _pair_costs(groups: _Groups, model: BenchTimeModel, a: Idx, b: Idx) -> tuple
 
 
 class _Edges:
-    """Transition costs of moves between oriented groups, the robot part of each group pair
-    looked up in the neighbour table when it is there (computed once), else computed."""
+    """Transition costs of moves between oriented groups. The robot part of a pair of groups is
+    looked up in the neighbour table (each group and its neighbours, both ways, computed once);
+    a pair not in it is computed when ``exact``, else taken as infinite (a move that needs it
+    is not proposed: the local search makes edges to neighbours only)."""
 
     def __init__(self, groups: _Groups, model: BenchTimeModel, nbr: Idx, robot_nb: Arr,
                  tracker_nb: Arr) -> None:
         self.groups, self.model = groups, model
-        self.k = nbr.shape[1]
-        order = np.argsort(nbr, axis=1, kind="stable")
-        self.nbr_sorted = np.take_along_axis(nbr, order, axis=1)
-        self.robot_sorted = np.take_along_axis(robot_nb, order, axis=1)
-        self.tracker_sorted = np.take_along_axis(tracker_nb, order, axis=1)
+        g = len(groups)
+        self.g = g
+        a = np.repeat(np.arange(g, dtype=np.int64), nbr.shape[1])
+        b = nbr.reshape(-1).astype(np.int64)
+        keys = np.concatenate([a * g + b, b * g + a])
+        robot = np.concatenate([robot_nb.reshape(-1)] * 2)
+        tracker = np.concatenate([np.broadcast_to(tracker_nb, robot_nb.shape).reshape(-1)] * 2)
+        self.keys, first = np.unique(keys, return_index=True)
+        self.robot_of, self.tracker_of = robot[first], tracker[first]
 
-    def robot(self, a: Idx, b: Idx) -> tuple[Arr, Arr]:
-        """Robot and tracker time a → b: from the neighbour table where b is a neighbour of a,
-        else computed (symmetric: the table of b is tried too)."""
+    def robot(self, a: Idx, b: Idx, exact: bool = False) -> tuple[Arr, Arr]:
+        """Robot and tracker time a → b (element-wise); see the class for pairs not in the
+        table."""
         a, b = np.asarray(a, np.int64), np.asarray(b, np.int64)
-        robot = np.full(a.shape, np.nan)
-        tracker = np.zeros(a.shape)
-        for x, y in ((a, b), (b, a)):
-            rows = self.nbr_sorted[x]
-            j = np.minimum(_row_search(rows, y), self.k - 1)
-            hit = np.isnan(robot) & (np.take_along_axis(rows, j[..., None], -1)[..., 0] == y)
-            robot = np.where(hit, self.robot_sorted[x, j], robot)
-            tracker = np.where(hit, self.tracker_sorted[x, j], tracker)
-        miss = np.isnan(robot)
-        if miss.any():
+        key = a * self.g + b
+        j = np.minimum(np.searchsorted(self.keys, key), self.keys.size - 1)
+        hit = self.keys[j] == key
+        robot = np.where(hit, self.robot_of[j], np.inf)
+        tracker = np.where(hit, self.tracker_of[j], 0.0)
+        if exact and not hit.all():
+            miss = ~hit
             r, t = _pair_costs(self.groups, self.model, a[miss], b[miss])
             robot[miss], tracker[miss] = r, t
         return robot, tracker
 
-    def cost(self, a: Idx, beta_a: Arr, b: Idx, beta_b: Arr) -> Arr:
+    def cost(self, a: Idx, beta_a: Arr, b: Idx, beta_b: Arr, exact: bool = False) -> Arr:
         """Executed cost (s) of the move from group a at β ``beta_a`` into group b at
         ``beta_b``: the robot and stage moves as executed (:func:`move_time`) + tracker."""
-        robot, tracker = self.robot(a, b)
+        robot, tracker = self.robot(a, b, exact)
         return move_time(robot, stage_move_time(beta_a, beta_b, self.model), self.model) + tracker
-
-
-def _row_search(rows: Idx, y: Idx) -> Idx:
-    """Per row of sorted ``rows`` (…, k), the insertion index of ``y`` (…)."""
-    return np.sum(rows < y[..., None], axis=-1)
 
 
 def _local_search(
@@ -315,21 +322,23 @@ def _local_search(
     sweep reversed too: exact, a group's inner transitions are symmetric) to make the edge
     from a group to one of its neighbours; an Or-opt moves a segment of 1–3 groups, as it is or
     reversed, next to a neighbour of its first or last group. Each round evaluates every such
-    move at once (vectorised) and applies the improving ones whose positions do not overlap,
-    best first; it stops when no move improves (a local optimum of both) or after
+    move at once (vectorised) and applies the improving ones whose gains are independent
+    (:func:`_independent`), best first; from the second round on only groups whose tour
+    neighbours changed propose moves. It stops when no move improves or after
     ``max_rounds``."""
     tour, forward = tour.copy(), forward.copy()
     g = tour.size
     if g < 3:
         return tour, forward
     k = nbr.shape[1]
+    active = np.ones(g, dtype=bool)  # groups whose tour neighbours changed (all, at first)
     for _ in range(max_rounds):
         pos = np.empty(g, dtype=np.int64)
         pos[tour] = np.arange(g)
-        entry, exit_ = groups.ends(forward)
-        b_in, b_out = entry[tour], exit_[tour]
+        b_in, b_out = groups.ends(tour, forward)
         E = np.zeros(g + 1)  # E[i]: the move i → i+1 (0 past the end)
-        E[:g - 1] = edges.cost(tour[:-1], b_out[:-1], tour[1:], b_in[1:])
+        E[:g - 1] = edges.cost(tour[:-1], b_out[:-1], tour[1:], b_in[1:], exact=True)
+        act = active[tour]  # per position
 
         def C(i: Idx, bi: Arr, j: Idx, bj: Arr) -> Arr:
             """Cost from position i's group at β bi to position j's at bj; 0 where j == g."""
@@ -339,10 +348,13 @@ def _local_search(
 
         moves: list[tuple[Arr, Idx, Idx, Idx, Idx]] = []  # gain, kind, x, y, z
         # 2-opt: the new edge (position i → candidate at p), reversal of (lo+1 .. hi)
-        i = np.repeat(np.arange(g), k)
-        p = pos[nbr[tour].reshape(-1)]
-        lo, hi = np.minimum(i, p), np.maximum(i, p)
-        ok = lo < hi
+        at = np.flatnonzero(act)
+        i = np.repeat(at, k)
+        p = pos[nbr[tour[at]].reshape(-1)]
+        # the new edge made at the successor side (lo, hi) or at the predecessor side
+        lo = np.concatenate([np.minimum(i, p), np.minimum(i, p) - 1])
+        hi = np.concatenate([np.maximum(i, p), np.maximum(i, p) - 1])
+        ok = (lo < hi) & (lo >= 0)
         lo, hi = lo[ok], hi[ok]
         gain = (E[lo] + E[hi] - C(lo, b_out[lo], hi, b_out[hi])
                 - C(lo + 1, b_in[lo + 1], hi + 1, b_in[np.minimum(hi + 1, g - 1)]))
@@ -353,9 +365,10 @@ def _local_search(
             e_all = s_all + length - 1
             for end_is_start in (True, False):
                 anchor = s_all if end_is_start else e_all
-                c = pos[nbr[tour[anchor]]]  # (S, k) candidate positions
-                s = np.repeat(s_all, k)
-                e = np.repeat(e_all, k)
+                live = act[anchor]
+                c = pos[nbr[tour[anchor[live]]]]  # (S, k) candidate positions
+                s = np.repeat(s_all[live], k)
+                e = np.repeat(e_all[live], k)
                 cp = c.reshape(-1)
                 for rev in (False, True):
                     # start anchor: as is after c / reversed before c; end anchor: as is
@@ -382,38 +395,80 @@ def _local_search(
         ys = np.concatenate([m[3] for m in moves])
         zs = np.concatenate([m[4] for m in moves])
         good = np.flatnonzero(gains > 1e-9)
+        kd, x, y, z = kind[good], xs[good], ys[good], zs[good]
+        lo = np.where(kd == 0, x, np.minimum(x - 1, z))
+        hi = np.where(kd == 0, y + 1, np.maximum(y + 1, z + 1))
         if good.size == 0:
             break
-        good = good[np.argsort(-gains[good], kind="stable")]
-        touched = np.zeros(g + 2, dtype=bool)
-        for m in good.tolist():
-            kd, x, y, z = int(kind[m]), int(xs[m]), int(ys[m]), int(zs[m])
-            if kd == 0:
-                a, b = x, y + 1
-            else:
-                a, b = min(x - 1, z), max(y + 1, z + 1)
-            if touched[a:b + 1].any():
-                continue
-            touched[a:b + 1] = True
-            if kd == 0:
-                seg = slice(x + 1, y + 1)
-                tour[seg] = tour[seg][::-1]
-                forward[seg] = ~forward[seg][::-1]
-                continue
-            seg_t, seg_f = tour[x:y + 1].copy(), forward[x:y + 1].copy()
-            if kd == 2:
-                seg_t, seg_f = seg_t[::-1], ~seg_f[::-1]
-            if z < x:  # insert before the segment: z+1 .. x-1 shift right
-                rest_t, rest_f = tour[z + 1:x].copy(), forward[z + 1:x].copy()
-                n_seg = y - x + 1
-                tour[z + 1:z + 1 + n_seg], forward[z + 1:z + 1 + n_seg] = seg_t, seg_f
-                tour[z + 1 + n_seg:y + 1], forward[z + 1 + n_seg:y + 1] = rest_t, rest_f
-            else:  # after: y+1 .. z shift left
-                rest_t, rest_f = tour[y + 1:z + 1].copy(), forward[y + 1:z + 1].copy()
-                n_rest = z - y
-                tour[x:x + n_rest], forward[x:x + n_rest] = rest_t, rest_f
-                tour[x + n_rest:z + 1], forward[x + n_rest:z + 1] = seg_t, seg_f
+        rank = np.argsort(-gains[good], kind="stable")
+        good, kd, x, y, z, lo, hi = (a[rank] for a in (good, kd, x, y, z, lo, hi))
+        picked = _independent(lo, hi, kd == 0)
+        sel = np.flatnonzero(picked)
+        before = _adjacent(tour)
+        for m in sel[np.argsort((hi - lo)[sel], kind="stable")].tolist():  # inner first
+            _apply(tour, forward, int(kd[m]), int(x[m]), int(y[m]), int(z[m]))
+        after = _adjacent(tour)
+        active = np.any(np.sort(before, axis=1) != np.sort(after, axis=1), axis=1)
     return tour, forward
+
+
+def _adjacent(tour: Idx) -> Idx:
+    """Per group (G, 2): the groups before and after it in the tour (-1 at the ends)."""
+    g = tour.size
+    out = np.full((g, 2), -1, dtype=np.int64)
+    out[tour[1:], 0] = tour[:-1]
+    out[tour[:-1], 1] = tour[1:]
+    return out
+
+
+def _independent(lo: Idx, hi: Idx, reversal: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """Greedy (in the given order, best first) a set of moves whose gains do not depend on
+    each other: intervals [lo, hi] of the positions each move changes or whose transitions it
+    changes, pairwise disjoint, or — both reversals — one strictly inside the other (a
+    reversal keeps the transitions inside it, mirrored: symmetric costs). Applied shortest
+    first, each move then finds its positions as evaluated."""
+    n = lo.size
+    acc_lo = np.empty(n, dtype=np.int64)
+    acc_hi = np.empty(n, dtype=np.int64)
+    acc_rev = np.empty(n, dtype=bool)
+    picked = np.zeros(n, dtype=bool)
+    m = 0
+    for j in range(n):
+        a, b, r = int(lo[j]), int(hi[j]), bool(reversal[j])
+        if m:
+            L, H, R = acc_lo[:m], acc_hi[:m], acc_rev[:m]
+            fine = (b < L) | (a > H)
+            if r:
+                fine |= R & (((a > L) & (b < H)) | ((a < L) & (b > H)))
+            if not fine.all():
+                continue
+        acc_lo[m], acc_hi[m], acc_rev[m] = a, b, r
+        m += 1
+        picked[j] = True
+    return picked
+
+
+def _apply(tour: Idx, forward: NDArray[np.bool_], kd: int, x: int, y: int, z: int) -> None:
+    """Apply one move in place: kind 0 reverses positions x+1..y; kind 1 (2: reversed) moves
+    the segment x..y to between positions z and z+1."""
+    if kd == 0:
+        seg = slice(x + 1, y + 1)
+        tour[seg] = tour[seg][::-1]
+        forward[seg] = ~forward[seg][::-1]
+        return
+    seg_t, seg_f = tour[x:y + 1].copy(), forward[x:y + 1].copy()
+    if kd == 2:
+        seg_t, seg_f = seg_t[::-1], ~seg_f[::-1]
+    n_seg = y - x + 1
+    if z < x:  # insert before the segment: z+1 .. x-1 shift right
+        rest_t, rest_f = tour[z + 1:x].copy(), forward[z + 1:x].copy()
+        tour[z + 1:z + 1 + n_seg], forward[z + 1:z + 1 + n_seg] = seg_t, seg_f
+        tour[z + 1 + n_seg:y + 1], forward[z + 1 + n_seg:y + 1] = rest_t, rest_f
+    else:  # after: y+1 .. z shift left
+        rest_t, rest_f = tour[y + 1:z + 1].copy(), forward[y + 1:z + 1].copy()
+        n_rest = z - y
+        tour[x:x + n_rest], forward[x:x + n_rest] = rest_t, rest_f
+        tour[x + n_rest:z + 1], forward[x + n_rest:z + 1] = seg_t, seg_f
 
 
 def order_fields(
@@ -447,7 +502,7 @@ def order_fields(
     if len(groups) == 1:
         tour, forward = np.array([start], dtype=np.int64), np.ones(1, dtype=bool)
     else:
-        k = max(1, candidates, search_candidates)
+        k = max(1, candidates, search_candidates, TABLE_NEIGHBOURS)
         nb = _Neighbours.of(groups, time_model, k)
         tour, forward = _nearest_neighbour_tour(groups, time_model, start, max(1, candidates),
                                                 nb)

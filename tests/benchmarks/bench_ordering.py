@@ -13,13 +13,27 @@ times of the same two orders (``cartesian_naive_s``, ``cartesian_of_order_s``). 
 lies outside the characterised α(β) range cannot be planned and are dropped (their count is
 printed). Target: at least 30 % less than file order.
 
+``executed_s``: the time the acquire phase executes for the motion order
+(:func:`sequences.phases.acquire.phase_point_times`): robot and stage together where the bench's
+keep-out check of both moving together (:func:`bsdf_instrument.limits.overlap_clearance`, the
+csl-config1 limits) passes, else robot then stage; ``executed_sequential_s`` the same order
+moved in sequence. ``reference_s``: the executed time of an independent near-optimal tour on the
+same cost, from LKH-3 (the ``elkai`` package, a benchmark-only dependency: ``pip install
+elkai``), solved as a symmetric TSP on two nodes per pose group (its two sweep ends, tied by
+a forced edge) and a free start and end; where LKH's full matrix would not fit
+(``--reference-max-groups``) or elkai is absent, the best of the library's own local search
+from ``--starts`` random starts instead (not independent: ``reference_method`` says which).
+``--sizes 100,500,2000,5000`` adds the same figures for seeded random subsets of a fine grid
+(``order_s``: the ordering's compute time).
+
     PYTHONPATH=. python tests/benchmarks/bench_ordering.py [--sequence PATH] [--track]
-        [--cartesian] [--json]
+        [--cartesian] [--sizes N,...] [--no-reference] [--json]
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import pathlib
 import sys
@@ -33,7 +47,7 @@ from scipy.spatial.transform import Rotation
 from bsdf_instrument.compensation import CompensationTable
 from bsdf_instrument.ordering import order_fields, pose_groups
 from bsdf_instrument.planning import plan_fields
-from bsdf_instrument.timing import BenchTimeModel, sequence_time
+from bsdf_instrument.timing import BenchTimeModel, move_time, sequence_time, stage_move_time
 from bsdf_instrument.units import ARCSEC
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
@@ -111,8 +125,146 @@ def bench_arm(name: str = BENCH) -> Any:
     return load_bench(packaged_bench(name)).arm
 
 
-def run(path: pathlib.Path, track: bool = False, cartesian: bool = False) -> dict[str, Any]:
+def bench_limits(name: str = BENCH) -> Any:
+    """The safety limits of a shipped bench file."""
+    from bsdf_instrument.config import load_bench
+    from sim.resources import packaged_bench
+
+    return load_bench(packaged_bench(name)).safety_limits
+
+
+def overlap_flags(plan: Any, order: np.ndarray, char: Any, limits: Any) -> np.ndarray:
+    """Per move of ``order`` (the first taken as reached: False), whether robot and stage may
+    move together: the guard's check (:func:`overlap_clearance`) from the previous pose."""
+    from bsdf_instrument.limits import overlap_clearance
+
+    R, t, b = (plan.flange_rotation_s1[order], plan.flange_translation_s1[order],
+               plan.beta[order])
+    c = overlap_clearance(limits, char, R[:-1], t[:-1], R[1:], t[1:], b[:-1], b[1:])
+    return np.concatenate([[False], np.isfinite(c) & (c >= 0)])
+
+
+def executed_s(plan: Any, order: np.ndarray, model: BenchTimeModel,
+               overlap: np.ndarray | None) -> float:
+    """What the acquire phase executes for ``order`` (first point reached)."""
+    from sequences.phases.acquire import phase_point_times
+
+    return float(phase_point_times(plan, order, model, None, overlap=overlap).sum())
+
+
+def _lkh_order(plan: Any, model: BenchTimeModel, runs: int = 1, seed: int = 1) -> np.ndarray:
+    """LKH-3 (elkai) on the ordering's executed cost: nodes 2g, 2g+1 = the low and high β ends
+    of pose group g, a forced edge between them, a free dummy start/end; returns the order."""
+    from elkai import _elkai  # type: ignore[import-not-found]
+
+    from bsdf_instrument.ordering import _Groups, _robot_costs
+
+    gid = pose_groups(plan, model)
+    groups = _Groups(plan, gid, model)
+    G = len(groups)
+    q = groups.q
+    robot, tracker = _robot_costs(model, groups.R[:, None], groups.t[:, None], groups.R[None],
+                                  groups.t[None], None if q is None else q[:, None],
+                                  None if q is None else q[None])
+    robot = 0.5 * (robot + robot.T)  # the ordering's cost is taken symmetric
+    tracker = np.broadcast_to(tracker, robot.shape)
+    ends = np.stack([groups.lo, groups.hi], axis=1).reshape(-1)  # β of node 2g+e
+    grp = np.repeat(np.arange(G), 2)
+    cost = (move_time(robot[grp][:, grp], stage_move_time(ends[:, None], ends[None], model),
+                      model) + tracker[grp][:, grp])
+    scale = 1e4  # 0.1 ms resolution
+    big = int(scale * (cost.max() + 10.0)) * 4
+    W = np.full((2 * G + 1, 2 * G + 1), big, dtype=np.int64)
+    W[:2 * G, :2 * G] += np.rint(cost * scale).astype(np.int64)
+    W[2 * G, :] = W[:, 2 * G] = big  # the dummy: free start and end
+    W[np.arange(0, 2 * G, 2), np.arange(1, 2 * G, 2)] = 0
+    W[np.arange(1, 2 * G, 2), np.arange(0, 2 * G, 2)] = 0
+    np.fill_diagonal(W, 0)
+    buf = io.StringIO()
+    np.savetxt(buf, W, fmt="%d")
+    problem = (f"TYPE : TSP\nDIMENSION : {2 * G + 1}\nEDGE_WEIGHT_TYPE : EXPLICIT\n"
+               f"EDGE_WEIGHT_FORMAT : FULL_MATRIX\nEDGE_WEIGHT_SECTION\n{buf.getvalue()}")
+    params = f"RUNS = {runs}\nSEED = {seed}\nPROBLEM_FILE = :stdin:\n"
+    tour = [int(v) - 1 for v in _elkai.solve_problem(params, problem)]
+    k = tour.index(2 * G)
+    tour = tour[k + 1:] + tour[:k]
+    order_g, fw = [], []
+    for a, b in zip(tour[0::2], tour[1::2], strict=True):
+        if a // 2 != b // 2:
+            raise RuntimeError("LKH broke a forced edge: raise the forcing weight")
+        order_g.append(a // 2)
+        fw.append(a % 2 == 0)
+    return groups.expand(np.array(order_g, dtype=np.int64), np.array(fw, dtype=bool))
+
+
+def _multistart_order(plan: Any, model: BenchTimeModel, starts: int, seed: int = 1
+                      ) -> np.ndarray:
+    """The best of the library's ordering from ``starts`` seeded random file orders."""
+    rng = np.random.default_rng(seed)
+    best, best_s = None, np.inf
+    for _ in range(starts):
+        perm = rng.permutation(len(plan))
+        o = perm[order_fields(plan.take(perm), model, max_rounds=10_000)]
+        s = sequence_time(plan, o, model)
+        if s < best_s:
+            best, best_s = o, s
+    assert best is not None
+    return best
+
+
+def reference(plan: Any, model: BenchTimeModel, max_groups: int, starts: int
+              ) -> tuple[np.ndarray, str]:
+    """A near-optimal order on the same cost and the method that found it."""
+    G = int(pose_groups(plan, model).max() + 1)
+    if max_groups >= G:
+        try:
+            return _lkh_order(plan, model), "LKH-3 (elkai)"
+        except ImportError:
+            pass
+    return _multistart_order(plan, model, starts), f"own local search, best of {starts} starts"
+
+
+def figures(plan: Any, model: BenchTimeModel, char: Any, limits: Any, *,
+            ref: bool, max_groups: int, starts: int) -> dict[str, Any]:
+    """Ordering time, executed time (overlap where clear, and in sequence), the reference."""
+    t0 = time.perf_counter()
+    order = order_fields(plan, model, method="motion")
+    order_s = time.perf_counter() - t0
+    seq_model = replace(model, overlap_moves=False)
+    out: dict[str, Any] = {
+        "fields": len(plan),
+        "pose_groups": int(pose_groups(plan, model).max() + 1),
+        "order_s": order_s,
+        "executed_s": executed_s(plan, order, model, overlap_flags(plan, order, char, limits)),
+        "executed_sequential_s": executed_s(plan, order, seq_model, None),
+        "overlapped_moves": int(overlap_flags(plan, order, char, limits).sum()),
+    }
+    if ref:
+        t0 = time.perf_counter()
+        r, method = reference(plan, model, max_groups, starts)
+        out["reference_compute_s"] = time.perf_counter() - t0
+        out["reference_method"] = method
+        out["reference_s"] = executed_s(plan, r, model, overlap_flags(plan, r, char, limits))
+        out["ordered_over_reference"] = out["executed_s"] / out["reference_s"]
+    return out
+
+
+def grid_subset(char: Any, n: int, seed: int = 7) -> np.ndarray:
+    """``n`` fields drawn (seeded, file order kept) from a fine grid like full-bsdf's: θi 0–70°
+    by 5°, φi 0, θs 5–80° by 2.5°, φs every 10°."""
+    g = _grid_fields({"theta_i_deg": np.arange(0.0, 70.1, 5.0), "phi_i_deg": [0.0],
+                      "theta_s_deg": np.arange(5.0, 80.1, 2.5),
+                      "phi_s_deg": np.arange(0.0, 359.9, 10.0)})
+    g = g[plannable(char, g)]
+    rng = np.random.default_rng(seed)
+    return g[np.sort(rng.choice(len(g), size=min(n, len(g)), replace=False))]
+
+
+def run(path: pathlib.Path, track: bool = False, cartesian: bool = False,
+        sizes: tuple[int, ...] = (), ref: bool = True, max_groups: int = 2500,
+        starts: int = 8) -> dict[str, Any]:
     char = exact_characterisation(bench_geometry())
+    limits = bench_limits()
     w = workload(path)
     ok = plannable(char, w.fields)
     table = None if w.calibrated is None else synthetic_compensation(char, w.calibrated)
@@ -125,7 +277,7 @@ def run(path: pathlib.Path, track: bool = False, cartesian: bool = False) -> dic
     elapsed = time.perf_counter() - t0
     naive = sequence_time(plan, None, model)
     ordered = sequence_time(plan, order, model)
-    return {
+    out = {
         "benchmark": "ordering",
         "time_model": "cartesian" if cartesian else f"joint space ({model.arm.model.name})",
         "cartesian_naive_s": sequence_time(plan, None, flat),
@@ -142,6 +294,16 @@ def run(path: pathlib.Path, track: bool = False, cartesian: bool = False) -> dic
         "ordering_compute_s": elapsed,
         "target_saving_pct": 30.0,
     }
+    full = figures(plan, model, char, limits, ref=ref, max_groups=max_groups, starts=starts)
+    out.update({k: v for k, v in full.items() if k not in ("fields", "pose_groups")})
+    cal = None if w.calibrated is None else w.calibrated
+    out["sizes"] = []
+    for n in sizes:
+        f = grid_subset(char, n)
+        tab = None if cal is None else synthetic_compensation(char, cal)
+        out["sizes"].append(figures(plan_fields(char, f, tab), model, char, limits, ref=ref,
+                                    max_groups=max_groups, starts=starts))
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -152,9 +314,18 @@ def main(argv: list[str] | None = None) -> int:
                    help="time model with a tracker measurement after every robot move")
     p.add_argument("--cartesian", action="store_true",
                    help="time robot moves from the flange pose change (no arm)")
+    p.add_argument("--sizes", default="",
+                   help="comma-separated field counts of grid subsets to order too")
+    p.add_argument("--no-reference", action="store_true", help="skip the reference solver")
+    p.add_argument("--reference-max-groups", type=int, default=2500,
+                   help="largest pose-group count LKH is given (its matrix is (2G+1)^2)")
+    p.add_argument("--starts", type=int, default=8,
+                   help="random starts of the fallback reference")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args(argv)
-    r = run(args.sequence, args.track, args.cartesian)
+    sizes = tuple(int(v) for v in args.sizes.split(",") if v.strip())
+    r = run(args.sequence, args.track, args.cartesian, sizes, not args.no_reference,
+            args.reference_max_groups, args.starts)
     if args.json:
         print(json.dumps(r))
     else:
@@ -163,7 +334,16 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['calibrated_fields']} calibrated, {r['pose_groups']} distinct poses): "
               f"naive_s = {r['naive_s']:.0f} s, "
               f"ordered_s = {r['ordered_s']:.0f} s, saving {r['saving_pct']:.1f} % "
-              f"(ordering took {r['ordering_compute_s']:.2f} s)")
+              f"(ordering took {r['ordering_compute_s']:.2f} s); executed_s = "
+              f"{r['executed_s']:.0f} s (in sequence {r['executed_sequential_s']:.0f} s)"
+              + (f", reference_s = {r['reference_s']:.0f} s ({r['reference_method']})"
+                 if "reference_s" in r else ""))
+        for z in r["sizes"]:
+            print(f"  {z['fields']} fields, {z['pose_groups']} poses: order_s = "
+                  f"{z['order_s']:.2f} s, executed_s = {z['executed_s']:.0f} s"
+                  + (f", reference_s = {z['reference_s']:.0f} s "
+                     f"(×{z['ordered_over_reference']:.4f}, {z['reference_method']})"
+                     if "reference_s" in z else ""))
     return 0
 
 
