@@ -117,6 +117,44 @@ class RobotConformance:
         back = instrument.move_to(start, speed=0.25, acceleration=2.0, timeout=10.0)
         self._assert_close(back, start)
 
+    # -- started moves (the acquire phase overlaps them with the stage) --------------------
+    def test_start_move_then_wait_move_settles(self, instrument: RobotController) -> None:
+        start = self._ready(instrument)
+        target = self.offset(start, (0.03, 0.0, -0.01), (0.0, 0.0, 0.01))
+        instrument.start_move(target, speed=0.05, acceleration=1.0, timeout=30.0)
+        if instrument.concurrent_moves:  # it returned while the arm moves: not there yet
+            assert instrument.current_pose().distance_to(target)[0] > 1e-3
+        settled = instrument.wait_move()
+        self._assert_close(settled, target)
+        self._assert_close(instrument.current_pose(), target)
+        assert instrument.is_moving() is False
+        back = instrument.move_to(start, speed=0.25, acceleration=2.0, timeout=10.0)
+        self._assert_close(back, start)
+
+    def test_wait_move_without_a_started_move_is_our_error(
+        self, instrument: RobotController
+    ) -> None:
+        self._ready(instrument)
+        with pytest.raises(BenchError):
+            instrument.wait_move()
+
+    def test_protective_stop_in_a_started_move_surfaces_at_wait(
+        self, instrument: RobotController
+    ) -> None:
+        start = self._ready(instrument)
+        if not self.inject_fault("protective_stop"):
+            pytest.skip("back end cannot inject a protective stop")
+        far = self.offset(start, (0.2, 0.0, 0.0), (0.0, 0.0, 0.0))
+        t0 = time.monotonic()
+        with pytest.raises(ProtectiveStop):
+            instrument.start_move(far, speed=0.05, acceleration=1.0, timeout=30.0)
+            instrument.wait_move()
+        assert time.monotonic() - t0 < self.stop_latency_s
+        assert instrument.fault() == "PROTECTIVE_STOP"
+        instrument.reset_fault()
+        back = instrument.move_to(start, speed=0.25, acceleration=2.0, timeout=10.0)
+        self._assert_close(back, start)
+
     # -- joints (back ends that have them) ------------------------------------------------
     def test_joints_and_controller_ik_agree_at_the_current_pose(
             self, instrument: RobotController) -> None:

@@ -171,3 +171,26 @@ def test_file_method_and_trivial_plans() -> None:
     np.testing.assert_array_equal(order_fields(one, MODEL), [0])
     with pytest.raises(ValueError, match="'random'"):
         order_fields(plan, MODEL, "random")
+
+
+def test_the_order_is_scored_on_the_executed_cost() -> None:
+    """Moving in sequence, the ordering minimises robot + stage: its order is not slower on that
+    cost than the order made for overlapped moves (and vice versa)."""
+    plan = plan_of(grid([0, 20, 40, 60], [0], np.arange(10, 81, 10), np.arange(0, 360, 45)))
+    seq = BenchTimeModel(overlap_moves=False)
+    o_seq, o_ov = order_fields(plan, seq), order_fields(plan, MODEL)
+    assert sequence_time(plan, o_seq, seq) <= sequence_time(plan, o_ov, seq) + 1e-9
+    assert sequence_time(plan, o_ov, MODEL) <= sequence_time(plan, o_seq, MODEL) + 1e-9
+
+
+def test_local_search_runs_at_every_size_and_never_lengthens_the_tour() -> None:
+    """No size cliff: 2-opt/Or-opt improve the nearest-neighbour tour of many pose groups."""
+    rng = np.random.default_rng(4)
+    f = np.radians(np.column_stack([rng.uniform(0, 70, 3000), np.zeros(3000),
+                                    rng.uniform(5, 80, 3000), rng.uniform(0, 360, 3000)]))
+    a = field_alpha(*f.T)
+    plan = plan_of(f[(a > 6 * DEG) & (a < 174 * DEG)][:2000])
+    nn_only = order_fields(plan, MODEL, max_rounds=0)
+    improved = order_fields(plan, MODEL)
+    assert len(np.unique(pose_groups(plan))) > 1500  # above the old 2-opt limit
+    assert sequence_time(plan, improved, MODEL) < sequence_time(plan, nn_only, MODEL)

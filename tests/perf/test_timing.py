@@ -158,3 +158,17 @@ def test_sequence_time_sums_point_times_and_counts_one_tracker_per_robot_move() 
     assert extra >= model.robot_settle_s + model.tracker_measure_s + model.read_s
     with pytest.raises(ValueError, match="1-D"):
         point_times(plan, np.zeros((2, 2), dtype=int), model)
+
+
+def test_move_time_overlaps_only_where_allowed() -> None:
+    from bsdf_instrument.timing import move_time
+
+    robot, stage = np.array([2.0, 1.0, 3.0]), np.array([1.5, 2.5, 0.0])
+    np.testing.assert_allclose(move_time(robot, stage, BenchTimeModel()), [2.0, 2.5, 3.0])
+    np.testing.assert_allclose(move_time(robot, stage, BenchTimeModel(overlap_moves=False)),
+                               [3.5, 3.5, 3.0])
+    np.testing.assert_allclose(move_time(robot, stage, BenchTimeModel(), [True, False, True]),
+                               [2.0, 3.5, 3.0])
+    np.testing.assert_allclose(
+        move_time(robot, stage, BenchTimeModel(overlap_moves=False), [True, True, True]),
+        [3.5, 3.5, 3.0])
