@@ -64,7 +64,7 @@ def test_verified_moves_overlap_and_take_the_slower_move_only() -> None:
     ctx, guard, plan, twin = _setup()
     assert guard.plan is not None and guard.plan.overlap is not None
     assert guard.plan.overlap.all()  # nominal moves on csl-config1 are clear together
-    ctx2, guard2, _, twin2 = _setup()
+    ctx2, _guard2, _, twin2 = _setup()
     t0, t1 = twin.clock.monotonic(), twin2.clock.monotonic()
     got = move_together(ctx, *plan.pose(1), float(plan.beta[1]), planned=0)
     assert got == pytest.approx(plan.beta[1])
@@ -80,7 +80,7 @@ def test_verified_moves_overlap_and_take_the_slower_move_only() -> None:
 
 
 def test_not_the_verified_start_moves_nothing() -> None:
-    ctx, guard, plan, twin = _setup()
+    ctx, _guard, plan, twin = _setup()
     t0 = twin.clock.monotonic()
     # command 1 starts from pose 1, but the arm holds pose 0: in sequence, nothing moved here
     assert move_together(ctx, *plan.pose(2), float(plan.beta[2]), planned=1) is None
@@ -88,7 +88,7 @@ def test_not_the_verified_start_moves_nothing() -> None:
 
 
 def test_a_protective_stop_in_the_robot_move_stops_the_stage_too() -> None:
-    ctx, guard, plan, twin = _setup()
+    ctx, guard, plan, _twin = _setup()
     robot, stage = ctx.instrument("robot"), ctx.instrument("stage")
     robot.inst.inject("protective_stop")
     with pytest.raises(ProtectiveStop):
