@@ -5,7 +5,9 @@
 2. radiometer configured (range, NPLC), sample parked out of the beam: the dark reading with the
    detector turned away from the beam (β = :data:`DARK_BETA_DEG`), then S_src looking into the
    beam (β = 0);
-3. for each field not yet stored: robot move, stage to β, ``samples`` readings, S_scat = mean −
+3. for each field not yet stored: robot move and stage to β (together where the guard verified
+   both moving at once clear, :func:`sequences.phases.common.move_together`, else robot then
+   stage), ``samples`` readings, S_scat = mean −
    dark, BSDF = S_scat / (S_src·Ω_det·cos θi) with its 1σ: signal noise (standard errors of the
    means) and the angle error of the error model (eq. 19: RSS of the control error and the
    characterisation error, through eq. 5 — the Lambertian profile is the model's assumption
@@ -366,8 +368,12 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
         model = dataclasses.replace(model, track_after_robot_move=True)  # ≥ 1 S3 per field
         ctx.summary.setdefault("closed_loop", {"fields": 0, "within": 0, "moves": 0,
                                                "tries": 0})
-    if loop is not None or not getattr(ctx.instrument("robot"), "concurrent_moves", False):
-        model = dataclasses.replace(model, overlap_moves=False)  # robot, then stage
+    guard = motion_guard(ctx)
+    if (loop is not None or guard is None or guard.limits.keep_out is None
+            or not getattr(ctx.instrument("robot"), "concurrent_moves", False)):
+        # robot, then stage: the loop measures S3 between them, nothing checks them together,
+        # or the robot's back end cannot start a move without waiting for it
+        model = dataclasses.replace(model, overlap_moves=False)
     visit = visiting_order(plan, todo, model, method)
     park = park_pose(ctx)
     every_min = float(params.get("reference", {}).get("every_min", DEFAULT_REFERENCE_EVERY_MIN))
@@ -380,7 +386,6 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
     controls, rel_angles, d_angles = control.tolist(), rel_angle.tolist(), d_angle.tolist()
     bar = ctx.progress(phase.key, len(fields), len(done))
     loop_start = time.perf_counter()
-    guard = motion_guard(ctx)
     overlap = np.zeros(visit.size, dtype=bool)  # moves robot and stage make together
     if guard is not None and visit.size:  # every move of the order at once, measured geometry
         verified = guard.verify_plan(ctx, plan.flange_rotation_s1[visit],
