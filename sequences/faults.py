@@ -105,11 +105,16 @@ def policies(bench: Any) -> dict[str, FaultPolicy]:
 
 
 # --- injection -------------------------------------------------------------------------------
+#: the calls that start a robot move (a started move's protective stop surfaces at wait_move)
+ROBOT_MOVES = ("move_to", "start_move")
+
+
 @dataclass
 class FaultInjector:
     """Random faults at the given per-call rates (``KIND -> probability``), seeded.
 
-    ``beam_break`` before a tracker measurement, ``protective_stop`` before a robot move,
+    ``beam_break`` before a tracker measurement, ``protective_stop`` before a robot move
+    (:data:`ROBOT_MOVES`),
     ``overflow`` before a radiometer reading (through the twin back ends' ``inject`` hooks);
     ``drop`` (TransportError, the connection closed) and ``slow`` (the clock waits the call
     timeout, then InstrumentTimeout) before any call. ``counts`` tallies what was injected.
@@ -142,7 +147,8 @@ class FaultInjector:
             if hook is not None:
                 hook(1)
                 armed = "beam_break"
-        elif role == "robot" and method == "move_to" and self._hit("protective_stop"):
+        elif (role == "robot" and method in ROBOT_MOVES
+              and self._hit("protective_stop")):
             if hasattr(inner, "inject"):
                 inner.inject("protective_stop")
                 armed = "protective_stop"

@@ -50,6 +50,7 @@ from drivers.errors import (
     MotionTimeout,
     ProtectiveStop,
     ProtocolError,
+    TransportError,
 )
 from drivers.interfaces import Identity, InstrumentStatus, Pose, RobotController
 from drivers.registry import DriverFactoryMixin
@@ -426,10 +427,17 @@ class URRobot(DriverFactoryMixin, RobotController):
         if pending is None:
             raise MotionError("wait_move without a started move", instrument=self.name,
                               address=self.address)
-        self._pending_move = None
         pose, deadline, limit, stop, accept = pending
-        with self.lock:
-            return self._settle(pose, limit, stop, accept, deadline=deadline)
+        try:
+            with self.lock:
+                settled = self._settle(pose, limit, stop, accept, deadline=deadline)
+        except (TransportError, ProtocolError):
+            raise  # the move is still started: a retry after a reconnect polls it again
+        except BaseException:
+            self._pending_move = None
+            raise
+        self._pending_move = None
+        return settled
 
     def _ready_to_move(self) -> None:
         """Raise unless the safety mode lets the arm move and the robot mode is RUNNING."""
@@ -463,7 +471,8 @@ class URRobot(DriverFactoryMixin, RobotController):
         """``movej(get_inverse_kin(pose, qnear=near), a, v)``; settles on ``pose`` like
         :meth:`move_to` (``speed`` rad/s, ``acceleration`` rad/s² of the leading joint,
         defaults ``joint_speed``/``joint_acceleration``); a timeout sends ``stopj``."""
-        self.start_move(pose, near=near, speed=speed, acceleration=acceleration,
+        q_near = self._near(near)  # None is no joint move: refused like any bad near
+        self.start_move(pose, near=q_near, speed=speed, acceleration=acceleration,
                         timeout=timeout)
         return self.wait_move()
 

@@ -27,19 +27,22 @@ def test_abort_during_a_move_safes_robot_and_stage_and_keeps_the_data(tmp_path: 
     seq = prepared.sequencer
     robot = seq.instruments["robot"]
     stage = seq.instruments["stage"]
-    original = robot.move_to
     moves = {"n": 0}
 
-    def move_then_abort(pose, **kw):  # type: ignore[no-untyped-def]
-        if seq.state == "acquiring":
-            moves["n"] += 1
-            if moves["n"] == 6:  # mid-acquisition: the operator aborts while the arm moves
-                t = threading.Thread(target=seq.abort, args=("operator pressed abort",))
-                t.start()
-                t.join()
-        return original(pose, **kw)
+    def then_abort(original):  # type: ignore[no-untyped-def]
+        def move(pose, **kw):  # type: ignore[no-untyped-def]
+            if seq.state == "acquiring":
+                moves["n"] += 1
+                if moves["n"] == 6:  # mid-acquisition: the operator aborts while the arm moves
+                    t = threading.Thread(target=seq.abort, args=("operator pressed abort",))
+                    t.start()
+                    t.join()
+            return original(pose, **kw)
+        return move
 
-    robot.move_to = move_then_abort  # type: ignore[method-assign]
+    # every robot move: alone (move_to) or with the stage (start_move)
+    robot.move_to = then_abort(robot.move_to)  # type: ignore[method-assign]
+    robot.start_move = then_abort(robot.start_move)  # type: ignore[method-assign]
     outcome = runner.execute(prepared, console=None)
     assert outcome.state == "aborted"
     assert not robot.is_moving() and not stage.is_moving()

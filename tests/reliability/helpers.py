@@ -10,7 +10,7 @@ from typing import Any
 
 from drivers.clock import ManualClock
 from drivers.errors import InstrumentTimeout, TransportError
-from sequences.faults import FaultPolicy, PolicyProxy
+from sequences.faults import ROBOT_MOVES, FaultPolicy, PolicyProxy
 
 #: a sequence that acquires 4 fields with another run's calibration (``.format(calibration=)``)
 ACQUIRE_ONLY = """\
@@ -97,7 +97,9 @@ def timeout() -> InstrumentTimeout:
 
 
 class ScriptedInjector:
-    """Injects ``kind`` into the ``nth`` call of ``role.method`` (1-based), once."""
+    """Injects ``kind`` into the ``nth`` call of ``role.method`` (1-based), once. ``move_to`` on
+    the robot counts every robot move, started ones (``start_move``: robot and stage moving
+    together) included."""
 
     def __init__(self, role: str, method: str, kind: str, nth: int) -> None:
         self.role, self.method, self.kind, self.nth = role, method, kind, nth
@@ -105,7 +107,9 @@ class ScriptedInjector:
         self.fired = False
 
     def before(self, proxy: PolicyProxy, method: str) -> None:
-        if proxy.role != self.role or method != self.method or self.fired:
+        wanted = ROBOT_MOVES if (self.role, self.method) == ("robot", "move_to") else (
+            self.method,)
+        if proxy.role != self.role or method not in wanted or self.fired:
             return
         self.seen += 1
         if self.seen == self.nth:
