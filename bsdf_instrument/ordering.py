@@ -15,11 +15,17 @@ the tour optimises the time the arm really takes):
 1. group fields whose commanded poses coincide (within the time model's no-move thresholds);
    inside a group the stage sweeps β monotonically, up or down (boustrophedon), entering at the
    end nearest to where the stage is;
-2. order the groups by a greedy nearest-neighbour tour on the time model's transition cost
-   (max(robot, stage) [+ tracker]), candidates proposed by a KD-tree on an embedding (joints over
-   their speeds with an arm, else the pose) so that 100 000 groups need no N×N matrix;
+2. order the groups by a greedy nearest-neighbour tour on the time model's transition cost as
+   the phase executes it (:func:`~bsdf_instrument.timing.move_time`: max(robot, stage) where
+   robot and stage move together, robot + stage where in sequence [+ tracker]), candidates
+   proposed by a KD-tree on an embedding (joints over their speeds with an arm, else the pose)
+   so that 100 000 groups need no N×N matrix;
 3. improve the tour by 2-opt segment reversals (exact for oriented groups: reversing a segment
-   reverses each group's sweep and keeps its inner transitions) when the groups are few enough;
+   reverses each group's sweep and keeps its inner transitions) and Or-opt segment moves, both
+   proposed by each group's nearest neighbours (robot times tabled once for
+   :data:`TABLE_NEIGHBOURS` of them), evaluated all at once per round and applied in
+   independent sets; after the first round only the groups whose tour neighbours changed
+   propose moves (don't-look bits). Every size gets it: the work per round is O(G·k);
 4. keep the file order instead if the time model says it is not slower (so the result is never
    worse than the file).
 
@@ -29,6 +35,7 @@ Deterministic: no randomness, ties broken by index. Pure computation, no I/O.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,6 +47,7 @@ from bsdf_instrument.timing import (
     BenchTimeModel,
     arm_joints,
     joint_speeds,
+    move_time,
     robot_moves,
     robot_time_between,
     rotation_angle_between,
@@ -51,6 +59,8 @@ Arr = NDArray[np.float64]
 Idx = NDArray[np.int64]
 
 METHODS = ("motion", "file")
+#: neighbours per group whose robot times are tabled (the local search makes edges to these)
+TABLE_NEIGHBOURS = 40
 
 
 def pose_groups(plan: FieldPlan, model: BenchTimeModel = DEFAULT_TIME_MODEL) -> Idx:
@@ -95,7 +105,7 @@ def _transition(
     dist = np.linalg.norm(tb - ta, axis=-1)
     robot = robot_time_between(model, Ra, ta, Rb, tb, qa, qb)
     stage = stage_move_time(ba, bb, model)
-    return np.maximum(robot, stage) + _tracker(model, angle, dist)
+    return move_time(robot, stage, model) + _tracker(model, angle, dist)
 
 
 def _robot_costs(model: BenchTimeModel, Ra: Arr, ta: Arr, Rb: Arr, tb: Arr,
@@ -113,8 +123,8 @@ def _enter(
 ) -> tuple[Arr, NDArray[np.bool_]]:
     """Cheapest transition into each candidate group given the robot part, and whether to
     enter it at its low-β end (sweep forward)."""
-    c_lo = np.maximum(robot, stage_move_time(beta, lo, model))
-    c_hi = np.maximum(robot, stage_move_time(beta, hi, model))
+    c_lo = move_time(robot, stage_move_time(beta, lo, model), model)
+    c_hi = move_time(robot, stage_move_time(beta, hi, model), model)
     fw = c_lo <= c_hi
     return np.where(fw, c_lo, c_hi) + tracker, fw
 
@@ -142,9 +152,10 @@ class _Groups:
     def __len__(self) -> int:
         return int(self.lo.size)
 
-    def ends(self, forward: NDArray[np.bool_]) -> tuple[Arr, Arr]:
-        """(entry β, exit β) per group for the given sweep directions."""
-        return np.where(forward, self.lo, self.hi), np.where(forward, self.hi, self.lo)
+    def ends(self, tour: Idx, forward: NDArray[np.bool_]) -> tuple[Arr, Arr]:
+        """(entry β, exit β) per tour position, ``forward[p]`` the sweep of ``tour[p]``."""
+        lo, hi = self.lo[tour], self.hi[tour]
+        return np.where(forward, lo, hi), np.where(forward, hi, lo)
 
     def expand(self, tour: Idx, forward: NDArray[np.bool_]) -> Idx:
         parts = []
@@ -174,24 +185,46 @@ def _embedding(groups: _Groups, model: BenchTimeModel, beta: Arr) -> Arr:
     return np.concatenate([*robot, (beta / model.stage_speed_rad_s)[:, None]], axis=1)
 
 
+@dataclass(frozen=True, eq=False)
+class _Neighbours:
+    """Each group's ``k`` nearest groups in the embedding (itself excluded), the KD-tree, and
+    the robot and tracker times to each (computed once for the tour and the local search)."""
+
+    tree: cKDTree
+    nbr: Idx
+    robot: Arr
+    tracker: Arr
+
+    @classmethod
+    def of(cls, groups: _Groups, model: BenchTimeModel, k: int) -> _Neighbours:
+        g = len(groups)
+        X = _embedding(groups, model, 0.5 * (groups.lo + groups.hi))
+        tree = cKDTree(X)
+        kk = min(k + 1, g)
+        idx = tree.query(X, k=kk)[1].reshape(g, kk)
+        # drop each group itself (first unless a duplicate point ties); keep k columns
+        self_col = idx == np.arange(g)[:, None]
+        drop = np.where(self_col.any(axis=1), np.argmax(self_col, axis=1), kk - 1)
+        keep = np.ones_like(idx, dtype=bool)
+        keep[np.arange(g), drop] = False
+        nbr = idx[keep].reshape(g, kk - 1) if kk > 1 else idx
+        q = groups.q
+        robot, tracker = _robot_costs(model, groups.R[:, None], groups.t[:, None],
+                                      groups.R[nbr], groups.t[nbr],
+                                      None if q is None else q[:, None],
+                                      None if q is None else q[nbr])
+        return cls(tree, nbr, robot, np.array(tracker, float))
+
+
 def _nearest_neighbour_tour(
-    groups: _Groups, model: BenchTimeModel, start: int, k: int
+    groups: _Groups, model: BenchTimeModel, start: int, k: int, nb: _Neighbours
 ) -> tuple[Idx, NDArray[np.bool_]]:
     """Greedy tour from ``start``: each step goes to the unvisited group (and sweep direction)
     with the smallest transition cost among the ``k`` KD-tree neighbours of the current group
     (robot parts precomputed for all groups at once); when they are all visited, among more
     neighbours of the current (pose, β), and finally among all unvisited groups."""
     g = len(groups)
-    mid = 0.5 * (groups.lo + groups.hi)
-    X = _embedding(groups, model, mid)
-    tree = cKDTree(X)
-    kk = min(k + 1, g)
-    nbr = tree.query(X, k=kk)[1].reshape(g, kk)
-    q = groups.q
-    robot_nb, tracker_nb = _robot_costs(model, groups.R[:, None], groups.t[:, None],
-                                        groups.R[nbr], groups.t[nbr],
-                                        None if q is None else q[:, None],
-                                        None if q is None else q[nbr])
+    tree, nbr, robot_nb, tracker_nb = nb.tree, nb.nbr, nb.robot, nb.tracker
     visited = np.zeros(g, dtype=bool)
     tour = np.empty(g, dtype=np.int64)
     forward = np.ones(g, dtype=bool)
@@ -232,48 +265,210 @@ def _embedding_point(groups: _Groups, model: BenchTimeModel, g: int, beta: float
     return np.concatenate([*robot, [beta / model.stage_speed_rad_s]])
 
 
-def _two_opt(
+def _pair_costs(groups: _Groups, model: BenchTimeModel, a: Idx, b: Idx) -> tuple[Arr, Arr]:
+    """(robot move time, tracker time) between groups ``a`` and ``b`` (element-wise)."""
+    q = groups.q
+    return _robot_costs(model, groups.R[a], groups.t[a], groups.R[b], groups.t[b],
+                        None if q is None else q[a], None if q is None else q[b])
+
+
+class _Edges:
+    """Transition costs of moves between oriented groups. The robot part of a pair of groups is
+    looked up in the neighbour table (each group and its neighbours, both ways, computed once);
+    a pair not in it is computed when ``exact``, else taken as infinite (a move that needs it
+    is not proposed: the local search makes edges to neighbours only)."""
+
+    def __init__(self, groups: _Groups, model: BenchTimeModel, nbr: Idx, robot_nb: Arr,
+                 tracker_nb: Arr) -> None:
+        self.groups, self.model = groups, model
+        g = len(groups)
+        self.g = g
+        a = np.repeat(np.arange(g, dtype=np.int64), nbr.shape[1])
+        b = nbr.reshape(-1).astype(np.int64)
+        keys = np.concatenate([a * g + b, b * g + a])
+        robot = np.concatenate([robot_nb.reshape(-1)] * 2)
+        tracker = np.concatenate([np.broadcast_to(tracker_nb, robot_nb.shape).reshape(-1)] * 2)
+        self.keys, first = np.unique(keys, return_index=True)
+        self.robot_of, self.tracker_of = robot[first], tracker[first]
+
+    def robot(self, a: Idx, b: Idx, exact: bool = False) -> tuple[Arr, Arr]:
+        """Robot and tracker time a → b (element-wise); see the class for pairs not in the
+        table."""
+        a, b = np.asarray(a, np.int64), np.asarray(b, np.int64)
+        key = a * self.g + b
+        j = np.minimum(np.searchsorted(self.keys, key), self.keys.size - 1)
+        hit = self.keys[j] == key
+        robot = np.where(hit, self.robot_of[j], np.inf)
+        tracker = np.where(hit, self.tracker_of[j], 0.0)
+        if exact and not hit.all():
+            miss = ~hit
+            r, t = _pair_costs(self.groups, self.model, a[miss], b[miss])
+            robot[miss], tracker[miss] = r, t
+        return robot, tracker
+
+    def cost(self, a: Idx, beta_a: Arr, b: Idx, beta_b: Arr, exact: bool = False) -> Arr:
+        """Executed cost (s) of the move from group a at β ``beta_a`` into group b at
+        ``beta_b``: the robot and stage moves as executed (:func:`move_time`) + tracker."""
+        robot, tracker = self.robot(a, b, exact)
+        return move_time(robot, stage_move_time(beta_a, beta_b, self.model), self.model) + tracker
+
+
+def _local_search(
     groups: _Groups, model: BenchTimeModel, tour: Idx, forward: NDArray[np.bool_],
-    max_passes: int,
+    nbr: Idx, edges: _Edges, max_rounds: int,
 ) -> tuple[Idx, NDArray[np.bool_]]:
-    """2-opt on the open path of oriented groups (first group fixed): reverse positions
-    i+1..j when the two new transitions cost less than the two old ones (j = i+1 flips one
-    group's sweep)."""
+    """2-opt and Or-opt on the open path of oriented groups (first group fixed), the moves
+    proposed by each group's neighbour list: a 2-opt reverses positions a+1..b (each group's
+    sweep reversed too: exact, a group's inner transitions are symmetric) to make the edge
+    from a group to one of its neighbours; an Or-opt moves a segment of 1–3 groups, as it is or
+    reversed, next to a neighbour of its first or last group. Each round evaluates every such
+    move at once (vectorised) and applies the improving ones whose gains are independent
+    (:func:`_independent`), best first; from the second round on only groups whose tour
+    neighbours changed propose moves. It stops when no move improves or after
+    ``max_rounds``."""
     tour, forward = tour.copy(), forward.copy()
     g = tour.size
-    for _ in range(max_passes):
-        improved = False
-        for i in range(g - 1):
-            entry, exit_ = groups.ends(forward)
-            R, t = groups.R[tour], groups.t[tour]
-            q = groups.joints(tour)
-            b_in, b_out = entry[tour], exit_[tour]
-            j = np.arange(i + 1, g)
-            jn = j[:-1]  # j + 1 exists
+    if g < 3:
+        return tour, forward
+    k = nbr.shape[1]
+    active = np.ones(g, dtype=bool)  # groups whose tour neighbours changed (all, at first)
+    for _ in range(max_rounds):
+        pos = np.empty(g, dtype=np.int64)
+        pos[tour] = np.arange(g)
+        b_in, b_out = groups.ends(tour, forward)
+        E = np.zeros(g + 1)  # E[i]: the move i → i+1 (0 past the end)
+        E[:g - 1] = edges.cost(tour[:-1], b_out[:-1], tour[1:], b_in[1:], exact=True)
+        act = active[tour]  # per position
 
-            def qq(k: Idx | int, q: Arr | None = q) -> Arr | None:
-                return None if q is None else q[k]
+        def C(i: Idx, bi: Arr, j: Idx, bj: Arr) -> Arr:
+            """Cost from position i's group at β bi to position j's at bj; 0 where j == g."""
+            jj = np.minimum(j, g - 1)
+            c = edges.cost(tour[i], bi, tour[jj], bj)
+            return np.where(j >= g, 0.0, c)
 
-            old1 = _transition(model, R[i], t[i], b_out[i], R[i + 1], t[i + 1], b_in[i + 1],
-                               qq(i), qq(i + 1))
-            new1 = _transition(model, R[i], t[i], b_out[i], R[j], t[j], b_out[j], qq(i), qq(j))
-            old2 = np.zeros(j.size)
-            new2 = np.zeros(j.size)
-            old2[:-1] = _transition(model, R[jn], t[jn], b_out[jn], R[jn + 1], t[jn + 1],
-                                    b_in[jn + 1], qq(jn), qq(jn + 1))
-            new2[:-1] = _transition(model, R[i + 1], t[i + 1], b_in[i + 1], R[jn + 1],
-                                    t[jn + 1], b_in[jn + 1], qq(i + 1), qq(jn + 1))
-            gain = old1 + old2 - new1 - new2
-            best = int(np.argmax(gain))
-            if gain[best] > 1e-9:
-                jj = int(j[best])
-                seg = slice(i + 1, jj + 1)
-                tour[seg] = tour[seg][::-1]
-                forward[seg] = ~forward[seg][::-1]
-                improved = True
-        if not improved:
+        moves: list[tuple[Arr, Idx, Idx, Idx, Idx]] = []  # gain, kind, x, y, z
+        # 2-opt: the new edge (position i → candidate at p), reversal of (lo+1 .. hi)
+        at = np.flatnonzero(act)
+        i = np.repeat(at, k)
+        p = pos[nbr[tour[at]].reshape(-1)]
+        # the new edge made at the successor side (lo, hi) or at the predecessor side
+        lo = np.concatenate([np.minimum(i, p), np.minimum(i, p) - 1])
+        hi = np.concatenate([np.maximum(i, p), np.maximum(i, p) - 1])
+        ok = (lo < hi) & (lo >= 0)
+        lo, hi = lo[ok], hi[ok]
+        gain = (E[lo] + E[hi] - C(lo, b_out[lo], hi, b_out[hi])
+                - C(lo + 1, b_in[lo + 1], hi + 1, b_in[np.minimum(hi + 1, g - 1)]))
+        moves.append((gain, np.zeros_like(lo), lo, hi, np.zeros_like(lo)))
+        # Or-opt: segment s..e (s ≥ 1) inserted between q and q+1, kind 1 as is, 2 reversed
+        for length in (1, 2, 3):
+            s_all = np.arange(1, g - length + 1)
+            e_all = s_all + length - 1
+            for end_is_start in (True, False):
+                anchor = s_all if end_is_start else e_all
+                live = act[anchor]
+                c = pos[nbr[tour[anchor[live]]]]  # (S, k) candidate positions
+                s = np.repeat(s_all[live], k)
+                e = np.repeat(e_all[live], k)
+                cp = c.reshape(-1)
+                for rev in (False, True):
+                    # start anchor: as is after c / reversed before c; end anchor: as is
+                    # before c / reversed after c
+                    after = end_is_start != rev
+                    q = cp if after else cp - 1
+                    valid = (q >= 0) & ((q < s - 1) | (q > e))
+                    sv, ev, qv = s[valid], e[valid], q[valid]
+                    nxt = np.minimum(ev + 1, g - 1)
+                    remove = (E[sv - 1] + E[ev]
+                              - C(sv - 1, b_out[sv - 1], ev + 1, b_in[nxt]))
+                    qn = np.minimum(qv + 1, g - 1)
+                    if rev:
+                        add = (C(qv, b_out[qv], ev, b_out[ev])
+                               + C(sv, b_in[sv], qv + 1, b_in[qn]))
+                    else:
+                        add = (C(qv, b_out[qv], sv, b_in[sv])
+                               + C(ev, b_out[ev], qv + 1, b_in[qn]))
+                    gain = remove - (add - E[qv])
+                    moves.append((gain, np.full(sv.size, 2 if rev else 1), sv, ev, qv))
+        gains = np.concatenate([m[0] for m in moves])
+        kind = np.concatenate([m[1] for m in moves])
+        xs = np.concatenate([m[2] for m in moves])
+        ys = np.concatenate([m[3] for m in moves])
+        zs = np.concatenate([m[4] for m in moves])
+        good = np.flatnonzero(gains > 1e-9)
+        kd, x, y, z = kind[good], xs[good], ys[good], zs[good]
+        lo = np.where(kd == 0, x, np.minimum(x - 1, z))
+        hi = np.where(kd == 0, y + 1, np.maximum(y + 1, z + 1))
+        if good.size == 0:
             break
+        rank = np.argsort(-gains[good], kind="stable")
+        good, kd, x, y, z, lo, hi = (a[rank] for a in (good, kd, x, y, z, lo, hi))
+        picked = _independent(lo, hi, kd == 0)
+        sel = np.flatnonzero(picked)
+        before = _adjacent(tour)
+        for m in sel[np.argsort((hi - lo)[sel], kind="stable")].tolist():  # inner first
+            _apply(tour, forward, int(kd[m]), int(x[m]), int(y[m]), int(z[m]))
+        after = _adjacent(tour)
+        active = np.any(np.sort(before, axis=1) != np.sort(after, axis=1), axis=1)
     return tour, forward
+
+
+def _adjacent(tour: Idx) -> Idx:
+    """Per group (G, 2): the groups before and after it in the tour (-1 at the ends)."""
+    g = tour.size
+    out = np.full((g, 2), -1, dtype=np.int64)
+    out[tour[1:], 0] = tour[:-1]
+    out[tour[:-1], 1] = tour[1:]
+    return out
+
+
+def _independent(lo: Idx, hi: Idx, reversal: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """Greedy (in the given order, best first) a set of moves whose gains do not depend on
+    each other: intervals [lo, hi] of the positions each move changes or whose transitions it
+    changes, pairwise disjoint, or — both reversals — one strictly inside the other (a
+    reversal keeps the transitions inside it, mirrored: symmetric costs). Applied shortest
+    first, each move then finds its positions as evaluated."""
+    n = lo.size
+    acc_lo = np.empty(n, dtype=np.int64)
+    acc_hi = np.empty(n, dtype=np.int64)
+    acc_rev = np.empty(n, dtype=bool)
+    picked = np.zeros(n, dtype=bool)
+    m = 0
+    for j in range(n):
+        a, b, r = int(lo[j]), int(hi[j]), bool(reversal[j])
+        if m:
+            L, H, R = acc_lo[:m], acc_hi[:m], acc_rev[:m]
+            fine = (b < L) | (a > H)
+            if r:
+                fine |= R & (((a > L) & (b < H)) | ((a < L) & (b > H)))
+            if not fine.all():
+                continue
+        acc_lo[m], acc_hi[m], acc_rev[m] = a, b, r
+        m += 1
+        picked[j] = True
+    return picked
+
+
+def _apply(tour: Idx, forward: NDArray[np.bool_], kd: int, x: int, y: int, z: int) -> None:
+    """Apply one move in place: kind 0 reverses positions x+1..y; kind 1 (2: reversed) moves
+    the segment x..y to between positions z and z+1."""
+    if kd == 0:
+        seg = slice(x + 1, y + 1)
+        tour[seg] = tour[seg][::-1]
+        forward[seg] = ~forward[seg][::-1]
+        return
+    seg_t, seg_f = tour[x:y + 1].copy(), forward[x:y + 1].copy()
+    if kd == 2:
+        seg_t, seg_f = seg_t[::-1], ~seg_f[::-1]
+    n_seg = y - x + 1
+    if z < x:  # insert before the segment: z+1 .. x-1 shift right
+        rest_t, rest_f = tour[z + 1:x].copy(), forward[z + 1:x].copy()
+        tour[z + 1:z + 1 + n_seg], forward[z + 1:z + 1 + n_seg] = seg_t, seg_f
+        tour[z + 1 + n_seg:y + 1], forward[z + 1 + n_seg:y + 1] = rest_t, rest_f
+    else:  # after: y+1 .. z shift left
+        rest_t, rest_f = tour[y + 1:z + 1].copy(), forward[y + 1:z + 1].copy()
+        n_rest = z - y
+        tour[x:x + n_rest], forward[x:x + n_rest] = rest_t, rest_f
+        tour[x + n_rest:z + 1], forward[x + n_rest:z + 1] = seg_t, seg_f
 
 
 def order_fields(
@@ -282,15 +477,18 @@ def order_fields(
     method: str = "motion",
     *,
     candidates: int = 16,
-    two_opt_max_groups: int = 1500,
-    two_opt_passes: int = 2,
+    search_candidates: int = 8,
+    max_rounds: int = 200,
 ) -> Idx:
     """A permutation of ``range(len(plan))``: the order in which to visit the fields.
 
     ``method="file"`` keeps the file order; ``"motion"`` groups fields sharing a flange pose,
     sweeps β inside each group and tours the groups (nearest neighbour over ``candidates``
-    KD-tree neighbours, then 2-opt when there are at most ``two_opt_max_groups`` groups). The
-    motion order is returned only when the time model rates it faster than the file order.
+    KD-tree neighbours, then 2-opt and Or-opt on the ``search_candidates`` nearest of each
+    group, at most ``max_rounds`` rounds; 0: the nearest-neighbour tour alone), all on the
+    executed cost (:func:`~bsdf_instrument.timing.move_time`: overlapped moves when the model
+    overlaps them). The motion order is returned only when the time model rates it faster
+    than the file order.
     """
     if method not in METHODS:
         raise ValueError(f"unknown ordering method {method!r}; choose one of {METHODS}")
@@ -304,9 +502,15 @@ def order_fields(
     if len(groups) == 1:
         tour, forward = np.array([start], dtype=np.int64), np.ones(1, dtype=bool)
     else:
-        tour, forward = _nearest_neighbour_tour(groups, time_model, start, max(1, candidates))
-        if len(groups) <= two_opt_max_groups:
-            tour, forward = _two_opt(groups, time_model, tour, forward, two_opt_passes)
+        k = max(1, candidates, search_candidates, TABLE_NEIGHBOURS)
+        nb = _Neighbours.of(groups, time_model, k)
+        tour, forward = _nearest_neighbour_tour(groups, time_model, start, max(1, candidates),
+                                                nb)
+        if max_rounds > 0 and len(groups) > 2:
+            ks = max(1, min(search_candidates, nb.nbr.shape[1]))
+            edges = _Edges(groups, time_model, nb.nbr, nb.robot, nb.tracker)
+            tour, forward = _local_search(groups, time_model, tour, forward, nb.nbr[:, :ks],
+                                          edges, max_rounds)
     order = groups.expand(tour, forward)
     if sequence_time(plan, order, time_model) < sequence_time(plan, file_order, time_model):
         return order
