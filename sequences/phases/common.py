@@ -636,6 +636,7 @@ def move_together(ctx: RunContext, rotation: Arr, translation: Arr, beta: float,
     if guard is None or not getattr(robot, "concurrent_moves", False):
         return None
     ctx.checkpoint()
+    _sync_joints(ctx, guard, robot)  # a plan from joints the arm does not have is dropped
     if not guard.check_together(ctx, rotation, translation, beta, planned=planned,
                                 correction=correction):
         return None
