@@ -41,8 +41,10 @@ def test_cli_soak_json_has_the_figures(cli, tmp_path: Path) -> None:
 #: rates at which each kind of fault occurs in a few demo runs (~270 instrument calls each)
 #: every run is started as a child that kills itself at a random transaction: at these fault
 #: rates a child often pauses for an operator (exit 3) before its kill point is reached, and
-#: with a coin per run 6 runs could end without one kill
-FEW_RUNS_RATES = {"beam_break": 0.03, "protective_stop": 0.02, "overflow": 0.05, "drop": 0.005,
+#: with a coin per run 6 runs could end without one kill. A protective stop per robot move at
+#: 0.05: 6 runs make ~225 moves, so no stop at all has a chance of 1e-5 (at 0.02 it was 1 %,
+#: and seed 1 drew it once the moves' calls changed)
+FEW_RUNS_RATES = {"beam_break": 0.03, "protective_stop": 0.05, "overflow": 0.05, "drop": 0.005,
                   "slow": 0.01, "sigkill": 1.0}
 
 
