@@ -45,6 +45,18 @@ def field_vectors(
     return vec(ti, pi), vec(ts, ps)
 
 
+def angles_from_vectors(v_inc_s3: ArrayLike, v_obs_s3: ArrayLike) -> np.ndarray:
+    """Eq. 11 inverted: (θi, φi, θs, φs) rad, ``(..., 4)``, φ in [0, 2π), from vectors in S3
+    (normalised here): the inverse of :func:`field_vectors`."""
+    out = []
+    for v in (np.asarray(v_inc_s3, float), np.asarray(v_obs_s3, float)):
+        v = v / np.linalg.norm(v, axis=-1, keepdims=True)
+        theta = np.arccos(np.clip(v[..., 2], -1.0, 1.0))
+        phi = np.mod(np.arctan2(-v[..., 0], v[..., 1]), 2 * np.pi)
+        out += [theta, phi]
+    return np.stack(out, axis=-1)
+
+
 def angle_between(a: ArrayLike, b: ArrayLike) -> np.ndarray:
     """Angle (rad) between vectors, accurate at 0 and π (atan2 of |a×b| and a·b)."""
     a_, b_ = np.asarray(a, float), np.asarray(b, float)

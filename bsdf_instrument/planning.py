@@ -28,6 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 from bsdf_instrument.alignment import (
     AlphaTable,
     angle_between,
+    angles_from_vectors,
     field_vectors,
     two_rotation_alignment,
 )
@@ -280,16 +281,13 @@ def achieved_angles(char: Characterisation, s3_rotation_s0: ArrayLike, beta: Arr
     """The field angles ``(..., 4)`` (θi, φi, θs, φs, rad) that a sample at S3 rotation
     ``s3_rotation_s0`` (S3's axes in S0) and the stage at ``beta`` realise: V_incident and
     V_observation(β) of the characterisation taken into S3 and read back by eq. 11 inverted
-    (θ = angle from S3's z, φ from (−x, y)). The inverse of what :func:`plan_fields` commands."""
+    (:func:`~bsdf_instrument.alignment.angles_from_vectors`, φ in [0, 2π)). The inverse of what
+    :func:`plan_fields` commands."""
     R = np.asarray(s3_rotation_s0, float)
     v_inc = np.broadcast_to(char.incident_s0, R.shape[:-1])
     v_obs = observation_slerp(char.alpha_table, beta)
-    out = []
-    for v in (v_inc, v_obs):
-        w = np.einsum("...ji,...j->...i", R, v)  # Rᵀ·v: the vector in S3
-        theta = np.arctan2(np.hypot(w[..., 0], w[..., 1]), w[..., 2])
-        out += [theta, np.arctan2(-w[..., 0], w[..., 1])]
-    return np.stack(out, axis=-1)
+    to_s3 = "...ji,...j->...i"  # Rᵀ·v: the vector in S3
+    return angles_from_vectors(np.einsum(to_s3, R, v_inc), np.einsum(to_s3, R, v_obs))
 
 
 def plan_fields(

@@ -26,21 +26,10 @@ Arr = NDArray[np.float64]
 BsdfFn = Callable[[ArrayLike, ArrayLike, ArrayLike, ArrayLike], Arr]
 
 
-def angles_from_vectors(v_inc_s3: ArrayLike, v_obs_s3: ArrayLike) -> Arr:
-    """Eq. 11 inverted: (θi, φi, θs, φs) rad, ``(..., 4)``, from unit vectors in S3."""
-    out = []
-    for v in (np.asarray(v_inc_s3, float), np.asarray(v_obs_s3, float)):
-        v = v / np.linalg.norm(v, axis=-1, keepdims=True)
-        theta = np.arccos(np.clip(v[..., 2], -1.0, 1.0))
-        phi = np.mod(np.arctan2(-v[..., 0], v[..., 1]), 2 * np.pi)
-        out += [theta, phi]
-    return np.stack(out, axis=-1)
-
-
 def angles_from_unit_vectors(v_inc_s3: ArrayLike, v_obs_s3: ArrayLike
                              ) -> tuple[float, float, float, float]:
-    """:func:`angles_from_vectors` of one pair of 3-vectors with scalar math (the twin's
-    per-reading path): (θi, φi, θs, φs) rad."""
+    """:func:`bsdf_instrument.alignment.angles_from_vectors` of one pair of 3-vectors with
+    scalar math (the twin's per-reading path): (θi, φi, θs, φs) rad."""
     out: list[float] = []
     for v in (v_inc_s3, v_obs_s3):
         x, y, z = (float(c) for c in v)

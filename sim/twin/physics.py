@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
-from bsdf_instrument.alignment import AlphaTable
+from bsdf_instrument.alignment import AlphaTable, angles_from_vectors
 from bsdf_instrument.frames import Frame
 from bsdf_instrument.geometry import BenchGeometry, BenchOptics, SmrLayout
 from bsdf_instrument.kinematics import (
@@ -37,12 +37,7 @@ from bsdf_instrument.units import ARCSEC
 from drivers.clock import Clock, ManualClock
 from drivers.errors import ConfigurationError
 from sim.twin.arm import ArmErrorModel, UnreachablePose
-from sim.twin.optics import (
-    ReadingModel,
-    angles_from_unit_vectors,
-    angles_from_vectors,
-    sample_bsdf,
-)
+from sim.twin.optics import ReadingModel, angles_from_unit_vectors, sample_bsdf
 from sim.twin.params import TwinParams
 from sim.twin.profile import Profile, load_profile
 from sim.twin.robot import RobotErrorModel

@@ -8,9 +8,10 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from bsdf_instrument.alignment import angles_from_vectors
 from bsdf_instrument.frames import Frame
 from bsdf_instrument.units import ARCSEC
-from sim.twin.optics import angles_from_vectors, scatter_current
+from sim.twin.optics import scatter_current
 from sim.twin.physics import Twin, rotation_matrices
 from sim.twin.profile import shipped_profiles
 
