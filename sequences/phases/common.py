@@ -190,6 +190,9 @@ class MotionGuard:
     next_joints: Arr | None = field(default=None, repr=False)
     #: the checked move is an unwinding joint move to ``next_joints`` (not a straight line)
     next_joint_move: bool = field(default=False, repr=False)
+    #: the joints the robot reported since its last move (None: not read since it moved): the
+    #: next move's :func:`_sync_joints` takes them instead of asking again
+    reported_joints: Arr | None = field(default=None, repr=False)
     #: whether the robot answers ``inverse_kinematics`` (None: not asked yet)
     controller_ik: bool | None = None
     checked: int = 0
@@ -491,6 +494,7 @@ def move_robot(ctx: RunContext, rotation: Arr, translation: Arr, *,
         from_joints = None
         if guard is not None:
             guard.flange = None  # unknown while moving: a failed move leaves no held pose
+            guard.reported_joints = None
             from_joints = guard.joints
             target_joints, guard.joints = guard.next_joints, None
             unwinding = guard.next_joint_move and target_joints is not None
@@ -528,14 +532,13 @@ def _sync_joints(ctx: RunContext, guard: MotionGuard, robot: Any) -> None:
     guard's joints) is dropped: the moves from here get the full check."""
     if not guard._joint_checked():
         return
-    try:
-        q = robot.joints()
-    except Exception:  # a back end that does not report joints keeps the bookkeeping
-        return
+    q = guard.reported_joints
     if q is None:
-        return
-    q = np.asarray(q, float)
-    if q.shape != (6,) or not np.all(np.isfinite(q)):
+        try:
+            q = _read_joints(robot)
+        except Exception:  # a back end that does not report joints keeps the bookkeeping
+            return
+    if q is None:
         return
     if guard.joints is not None:
         off = float(np.degrees(np.max(np.abs(q - np.asarray(guard.joints, float)))))
@@ -589,14 +592,26 @@ def robot_joints(ctx: RunContext) -> tuple[float, ...] | None:
     joints are a record, not a measurement input)."""
     robot: Any = ctx.instrument("robot")
     try:
-        q = robot.joints()
+        q = _read_joints(robot)
     except Exception as exc:  # a failed read must not cost the point
         ctx.log.warning("robot_joints_unread", instrument="robot", error=str(exc))
         return None
     if q is None:
         return None
+    guard = motion_guard(ctx)
+    if guard is not None:  # the arm holds this pose until its next move: that move's sync
+        guard.reported_joints = q
+    return tuple(float(v) for v in q)
+
+
+def _read_joints(robot: Any) -> Arr | None:
+    """The robot's reported joints (6, rad), None when its back end reports none or not six
+    finite values; a failed read raises."""
+    q = robot.joints()
+    if q is None:
+        return None
     q = np.asarray(q, float)
-    return tuple(float(v) for v in q) if q.shape == (6,) and np.all(np.isfinite(q)) else None
+    return q if q.shape == (6,) and np.all(np.isfinite(q)) else None
 
 
 def move_stage(ctx: RunContext, beta: float, *, planned: int | None = None) -> float:
@@ -642,7 +657,7 @@ def move_together(ctx: RunContext, rotation: Arr, translation: Arr, beta: float,
         return None
     target_joints = guard.next_joints
     guard.flange = guard.beta = None  # unknown while moving: a failed move leaves neither
-    guard.joints = None
+    guard.joints = guard.reported_joints = None
     pose = Pose(rotation, translation)
     if target_joints is not None and guard.controller_ik is not False:
         with logs.bound(instrument="robot"):

@@ -328,7 +328,8 @@ def test_the_guard_takes_the_joints_the_robot_reports_before_a_move() -> None:
     ctx = SimpleNamespace(log=log)
     planned = np.radians([87.6, -95.4, -91.9, 187.4, 87.8, 135.2])
     wound = planned + np.radians([0, 0, 0, 0, 0, -360.0])
-    guard = SimpleNamespace(_joint_checked=lambda: True, joints=planned.copy(), plan="verified")
+    guard = SimpleNamespace(_joint_checked=lambda: True, joints=planned.copy(), plan="verified",
+                            reported_joints=None)
     _sync_joints(ctx, guard, SimpleNamespace(joints=lambda: wound))
     assert np.allclose(guard.joints, wound) and guard.plan is None
     assert logged and logged[0][0] == "joints_differ_from_plan" and logged[0][1]["off_deg"] == 360
@@ -345,3 +346,30 @@ def test_the_guard_takes_the_joints_the_robot_reports_before_a_move() -> None:
     guard.joints = None  # nothing known yet: the reported joints, no warning
     _sync_joints(ctx, guard, SimpleNamespace(joints=lambda: planned))
     assert np.allclose(guard.joints, planned) and len(logged) == 1
+
+
+def test_the_joints_are_read_once_per_robot_pose(tmp_path: Path, cli,
+                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    """The point's joint record and the next move's sync read the same pose: the sync takes
+    the record's reading (``MotionGuard.reported_joints``), so a demo run asks the robot for
+    its joints once per move it checks (the moves it makes, and the park's turn check, which
+    sends nothing when nothing is wound), not once per move and again per point."""
+    import json
+
+    from sim.twin.backends import SimRobot
+
+    calls = [0]
+    read = SimRobot.joints
+
+    def counting(self: SimRobot) -> object:
+        calls[0] += 1
+        return read(self)
+
+    monkeypatch.setattr(SimRobot, "joints", counting)
+    rc, _, err = cli("run", "demo", "--out", tmp_path / "run", "--quiet")
+    assert rc == 0, err
+    events = [json.loads(x) for x in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    moves = sum(e["event"] == "robot_move" for e in events)
+    points = sum(e["event"] == "point_stored" for e in events)
+    parks = sum(e["event"] == "reference" for e in events)
+    assert points == 16 and 0 < calls[0] <= moves + parks + 1, (calls[0], moves, points)
