@@ -49,6 +49,7 @@ from bsdf_instrument.error_model import (
     relative_bsdf_error,
 )
 from bsdf_instrument.frames import frame_orientation_sigma
+from bsdf_instrument.orientation_stats import component_rms_arcsec
 from bsdf_instrument.planning import Characterisation, plan_fields
 from bsdf_instrument.rotations import orientation_error
 from bsdf_instrument.units import ARCSEC
@@ -90,10 +91,6 @@ def reachable(twin: Twin, char: Characterisation, fields: Arr) -> NDArray[np.boo
         dR = Rotation.from_rotvec(math.radians(1.0) * axis).as_matrix()
         ok &= twin.command_joints(dR @ R, t, home)[1]
     return ok
-
-
-def _rms_arcsec(omega: Arr) -> float:
-    return float(np.sqrt(np.mean(omega**2)) / ARCSEC)
 
 
 # -- the analytic prediction --------------------------------------------------------------------
@@ -386,7 +383,7 @@ def table2(profile: str | Path, n_fields: int = 200, seed: int = 0,
     D = plan_fields(run.characterisation, run.fields).s3_rotation_s0
     om_b = np.array([r["error_s0_rad"] for r in before_rows], float)
     om_a = np.array([r["error_s0_rad"] for r in after_rows], float)
-    before, after = _rms_arcsec(om_b), _rms_arcsec(om_a)
+    before, after = component_rms_arcsec(om_b), component_rms_arcsec(om_a)
     pred = predict(run.twin)
     out = {
         "name": run.name,
@@ -396,8 +393,8 @@ def table2(profile: str | Path, n_fields: int = 200, seed: int = 0,
         "ratio": before / after,
         "predicted_after_arcsec": pred.after_measured,
         "predicted_before_arcsec": pred.before,
-        "before_true_arcsec": _rms_arcsec(_true_errors(run, before_rows, D)),
-        "after_true_arcsec": _rms_arcsec(_true_errors(run, after_rows, D)),
+        "before_true_arcsec": component_rms_arcsec(_true_errors(run, before_rows, D)),
+        "after_true_arcsec": component_rms_arcsec(_true_errors(run, after_rows, D)),
         "predicted_after_true_arcsec": pred.after_true,
         "before_tilt_arcsec": _tilts(om_b),
         "after_tilt_arcsec": _tilts(om_a),
@@ -479,8 +476,8 @@ def lambertian(profile: str | Path, n_fields: int = 200, seed: int = 0,
             "predicted_rel_error": math.hypot(eq4, rel_noise),
             "predicted_angle_term": eq4,
             "signal_noise_rel": rel_noise,
-            "orientation_error_arcsec": _rms_arcsec(measured[name]),
-            "true_orientation_error_arcsec": _rms_arcsec(_true_errors(
+            "orientation_error_arcsec": component_rms_arcsec(measured[name]),
+            "true_orientation_error_arcsec": component_rms_arcsec(_true_errors(
                 run, before_rows if name == "uncompensated" else after_rows, D)),
             "incidence_error_arcsec": control,
             "angle_error_arcsec": d_angle / ARCSEC,

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from bsdf_instrument.orientation_stats import component_rms_arcsec
 from bsdf_instrument.planning import Characterisation, plan_fields
 from bsdf_instrument.rotations import orientation_error
 from bsdf_instrument.units import ARCSEC
@@ -52,10 +53,6 @@ class _Recorder:
             with self.twin.lock:
                 self.points[int(data["field_index"])] = self.twin.s3_in_s0().rotation.copy()
             self.times.append(float(self.twin.clock.monotonic()))
-
-
-def _rms(w: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(w ** 2)) / ARCSEC) if len(w) else float("nan")
 
 
 def run_case(profile: str | Path, method: str, count: int, *, fine: str = "table",
@@ -118,7 +115,8 @@ def run_case(profile: str | Path, method: str, count: int, *, fine: str = "table
     t = np.asarray(rec.times)
     return {"config": Path(str(profile)).stem, "method": method, "fine_control": fine,
             "calibration_fields": len(cal), "acquisition_fields": len(points),
-            "calibrated_arcsec": _rms(w[calibrated]), "heldout_arcsec": _rms(w[~calibrated]),
+            "calibrated_arcsec": component_rms_arcsec(w[calibrated]),
+            "heldout_arcsec": component_rms_arcsec(w[~calibrated]),
             "heldout_fields": int((~calibrated).sum()),
             "heldout_angle_within_2sigma": float(inside[~calibrated].mean()),
             "heldout_bsdf_within_2sigma": float(bsdf_in[~calibrated].mean())

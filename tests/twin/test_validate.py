@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from bsdf_instrument.cli.main import main
+from bsdf_instrument.orientation_stats import component_rms_arcsec
 from sim.twin import validate
 from sim.twin.profile import shipped_profiles
 
@@ -70,9 +71,9 @@ def test_calibrate_reports_the_kept_correction_measured_again() -> None:
     selected = run.summary["orientation_after_selected_arcsec"]
     rows = sorted(ver["details"], key=lambda r: r["field_index"])
     measured = np.array([r["error_s0_rad"] for r in rows])
-    assert reported == pytest.approx(validate._rms_arcsec(measured))
+    assert reported == pytest.approx(component_rms_arcsec(measured))
     D = validate.plan_fields(run.characterisation, run.fields).s3_rotation_s0
-    true = validate._rms_arcsec(validate._true_errors(run, rows, D))
+    true = component_rms_arcsec(validate._true_errors(run, rows, D))
     assert selected < 0.9 * reported  # the selection bias the re-measurement removes
     assert abs(reported / true - 1) <= 0.2, (reported, true, selected)
 
