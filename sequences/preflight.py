@@ -78,14 +78,14 @@ def _in_visiting_order(bench: Any, char: Characterisation, key: str, fields: np.
                        table: CompensationTable | None = None,
                        steps: list[str] | None = None) -> Commands:
     """The acquire commands in the order the phase visits them (``order: motion|file``)."""
-    from sequences.phases.acquire import subplan, visiting_order
+    from sequences.phases.acquire import visiting_order
 
     plan = plan_fields(char, fields[cmds.index], table,
                        method=str(params.get("compensation", "nearest")))
     order = visiting_order(plan, list(range(len(cmds.index))), _time_model(bench, params),
                            str(params.get("order", "motion")))
     index = cmds.index[order]
-    out = Commands.from_plan(subplan(plan, order), index=index, phase=key)
+    out = Commands.from_plan(plan.take(order), index=index, phase=key)
     return out if steps is None else replace(out, steps=tuple(steps[i] for i in index))
 
 

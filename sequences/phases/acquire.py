@@ -219,11 +219,6 @@ def bench_time_model(bench: Any, samples: int, nplc: float) -> BenchTimeModel:
     return bench_facts.time_model(bench, samples, nplc)
 
 
-def subplan(plan: FieldPlan, idx: np.ndarray) -> FieldPlan:
-    """The plan of the fields ``idx`` only (in that order)."""
-    return plan.take(idx)
-
-
 def phase_point_times(plan: FieldPlan, order: np.ndarray, model: BenchTimeModel,
                       start: tuple[np.ndarray, np.ndarray, float] | None = None, *,
                       overlap: np.ndarray | None = None) -> np.ndarray:
@@ -258,7 +253,7 @@ def visiting_order(plan: FieldPlan, todo: list[int], model: BenchTimeModel,
     todo_idx = np.asarray(todo, dtype=np.int64)
     if todo_idx.size < 2:
         return todo_idx
-    return todo_idx[order_fields(subplan(plan, todo_idx), model, method=method)]
+    return todo_idx[order_fields(plan.take(todo_idx), model, method=method)]
 
 
 def _range(params: dict[str, Any]) -> float | None:
