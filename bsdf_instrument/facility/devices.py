@@ -453,16 +453,61 @@ def _attr(target: str) -> str:
     return name if name and not name[0].isdigit() else f"smr_{name}"
 
 
+#: the values a :class:`BsdfPointDevice` holds: (name, units)
+POINT_KEYS: tuple[tuple[str, str | None], ...] = (
+    ("bsdf", "1/sr"), ("bsdf_std", "1/sr"), ("theta_i", "deg"), ("phi_i", "deg"),
+    ("theta_s", "deg"), ("phi_s", "deg"), ("beta", "deg"), ("s_scat", "A"),
+    ("s_scat_std", "A"), ("s_src", "A"), ("s_src_std", "A"), ("s_dark", "A"),
+    ("orientation_error", "rad"), ("true_bsdf", "1/sr"))
+
+
+class BsdfPointDevice(StandardReadable):
+    """The last BSDF point a plan computed (eq. 1 with its 1σ, the field, the signals), as a
+    readable for the plan's ``bsdf`` stream; ``true_bsdf`` is the twin's truth (NaN on a real
+    bench)."""
+
+    def __init__(self, name: str = "") -> None:
+        self._setters: dict[str, Callable[[float], None]] = {}
+        with self.add_children_as_readables(Format.HINTED_UNCACHED_SIGNAL):
+            for key, units in POINT_KEYS[:2]:
+                self._add(key, units)
+        with self.add_children_as_readables(Format.UNCACHED_SIGNAL):
+            for key, units in POINT_KEYS[2:]:
+                self._add(key, units)
+        super().__init__(name=name)
+
+    def _add(self, key: str, units: str | None) -> None:
+        signal, setter = soft_signal_r_and_setter(float, math.nan, units=units)
+        setattr(self, key, signal)
+        self._setters[key] = setter
+
+    def update(self, values: Mapping[str, float | None]) -> None:
+        """Set every value (a missing or None one is NaN)."""
+        for key, _ in POINT_KEYS:
+            v = values.get(key)
+            self._setters[key](math.nan if v is None else float(v))
+
+
 @dataclass(frozen=True)
 class BenchDevices:
     """The four devices of one session, named ``tracker``, ``robot``, ``stage``, ``radiometer``
-    (only the roles the bench has)."""
+    (only the roles the bench has), and ``bsdf``, the point the BSDF plans compute."""
 
     session: BenchSession
     stage: StageDevice | None
     robot: RobotDevice | None
     radiometer: RadiometerDevice | None
     tracker: TrackerDevice | None
+    bsdf: BsdfPointDevice
+
+    def all(self) -> list[StandardReadable]:
+        """Every device there is, in role order, then ``bsdf``."""
+        found = [self.tracker, self.robot, self.stage, self.radiometer, self.bsdf]
+        return [d for d in found if d is not None]
+
+    async def connect(self, *, mock: bool = False) -> None:
+        """Connect every device (on the RunEngine's loop: ``call_in_bluesky_event_loop``)."""
+        await asyncio.gather(*(d.connect(mock=mock) for d in self.all()))
 
 
 def make_devices(session: BenchSession, *, prefix: str = "") -> BenchDevices:
@@ -474,4 +519,5 @@ def make_devices(session: BenchSession, *, prefix: str = "") -> BenchDevices:
         return cls(session, name=f"{prefix}{role}") if role in roles else None
 
     return BenchDevices(session, named(StageDevice, "stage"), named(RobotDevice, "robot"),
-                        named(RadiometerDevice, "radiometer"), named(TrackerDevice, "tracker"))
+                        named(RadiometerDevice, "radiometer"), named(TrackerDevice, "tracker"),
+                        BsdfPointDevice(name=f"{prefix}bsdf"))
