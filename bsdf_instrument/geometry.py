@@ -153,3 +153,10 @@ class BenchOptics:
     #: the source's stated power drift (relative, per hour; its datasheet's stability): the
     #: acquisition's u(S_src) grows with the time since the reference by it (0: not stated)
     source_drift_rel_per_h: float = 0.0
+    #: relative standard uncertainty of Ω_det (its calibration, or the pin-hole's and focal
+    #: length's tolerances); each point's budget carries it (0: not stated)
+    omega_det_u_rel: float = 0.0
+    #: relative standard uncertainty of the detector's gain between the point's reading and the
+    #: source reference's (nonlinearity, range changes); each point's budget carries it
+    #: (0: not stated)
+    detector_linearity_u_rel: float = 0.0

@@ -47,15 +47,17 @@ from typing import TYPE_CHECKING, Any, BinaryIO
 
 import numpy as np
 
+from bsdf_instrument.uncertainty import PointBudget
 from drivers.errors import BenchError, ConfigurationError
 
 if TYPE_CHECKING:
     from bsdf_instrument.config import BenchConfig, SequenceConfig
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 #: versions :meth:`RunStore.open` reads (1: before the joint columns, 2: before the ``steps``
-#: table, 3: before the achieved-angle columns; migrated when writable)
-READABLE_VERSIONS = (1, 2, 3, 4)
+#: table, 3: before the achieved-angle columns, 4: before the points' uncertainty budget;
+#: migrated when writable)
+READABLE_VERSIONS = (1, 2, 3, 4, 5)
 DB_NAME = "run.sqlite"
 #: meta keys: the canonical content of the bench and sequence the run was created with
 BENCH_CONTENT = "bench_content"
@@ -83,7 +85,7 @@ CREATE TABLE points (id INTEGER PRIMARY KEY, phase TEXT NOT NULL, field_index IN
     s_dark REAL NOT NULL, bsdf REAL NOT NULL, bsdf_std REAL NOT NULL, orientation_error REAL,
     true_bsdf REAL, time REAL NOT NULL, joint_1 REAL, joint_2 REAL, joint_3 REAL,
     joint_4 REAL, joint_5 REAL, joint_6 REAL, achieved_theta_i REAL, achieved_phi_i REAL,
-    achieved_theta_s REAL, achieved_phi_s REAL, UNIQUE (phase, field_index));
+    achieved_theta_s REAL, achieved_phi_s REAL, budget TEXT, UNIQUE (phase, field_index));
 CREATE TABLE events (id INTEGER PRIMARY KEY, time REAL NOT NULL, kind TEXT NOT NULL, phase TEXT,
     field INTEGER, instrument TEXT, data TEXT NOT NULL);
 CREATE TABLE steps (id INTEGER PRIMARY KEY, phase TEXT NOT NULL, kind TEXT NOT NULL,
@@ -102,7 +104,9 @@ class PointRecord:
     (None when the back end does not report joints); ``achieved`` the angles (θi, φi, θs, φs,
     rad) the point was measured at as a measurement at the point shows them (closed-loop fine
     control's kept S3 measurement), None where nothing was measured (the commanded angles,
-    within ``orientation_error``, are then the best estimate)."""
+    within ``orientation_error``, are then the best estimate); ``budget`` the components of
+    ``bsdf_std`` (:class:`~bsdf_instrument.uncertainty.PointBudget`; None in a store written
+    before they were stored, schema < 5)."""
 
     phase: str
     field_index: int
@@ -122,10 +126,12 @@ class PointRecord:
     time: float = 0.0
     joints: tuple[float, ...] | None = None
     achieved: tuple[float, float, float, float] | None = None
+    budget: PointBudget | None = None
 
 
 _POINT_COLUMNS = tuple(f.name for f in fields(PointRecord) if f.name not in ("joints",
-                                                                              "achieved"))
+                                                                              "achieved",
+                                                                              "budget"))
 JOINT_COLUMNS = tuple(f"joint_{k}" for k in range(1, 7))
 ACHIEVED_COLUMNS = ("achieved_theta_i", "achieved_phi_i", "achieved_theta_s", "achieved_phi_s")
 _NO_JOINTS = (None,) * 6
@@ -133,7 +139,9 @@ _NO_ACHIEVED = (None,) * 4
 #: the row of a point in column order, straight from its attributes (no dict, no deep copy)
 _point_row = operator.attrgetter(*_POINT_COLUMNS)
 #: one SQL text, so sqlite3's statement cache reuses the prepared statement for every point
-_ALL_COLUMNS = _POINT_COLUMNS + JOINT_COLUMNS + ACHIEVED_COLUMNS
+#: the point's uncertainty budget, JSON (:meth:`PointBudget.to_json`), NULL before schema 5
+BUDGET_COLUMN = "budget"
+_ALL_COLUMNS = _POINT_COLUMNS + JOINT_COLUMNS + ACHIEVED_COLUMNS + (BUDGET_COLUMN,)
 _INSERT_POINT = (f"INSERT OR IGNORE INTO points ({', '.join(_ALL_COLUMNS)}) "
                  f"VALUES ({', '.join('?' * len(_ALL_COLUMNS))})")
 _N_POINT = len(_POINT_COLUMNS)
@@ -146,7 +154,7 @@ def _migrate(conn: sqlite3.Connection, version: int) -> None:
     """Bring a store of an older schema ``version`` to :data:`SCHEMA_VERSION` in one
     transaction (1 → 2: the points' joint columns, NULL for the points already stored; 2 → 3:
     the empty ``steps`` table of characterise's and calibrate's measurements; 3 → 4: the
-    points' achieved-angle columns, NULL)."""
+    points' achieved-angle columns, NULL; 4 → 5: the points' budget column, NULL)."""
     conn.execute("BEGIN IMMEDIATE")
     try:
         if version < 2:
@@ -159,6 +167,9 @@ def _migrate(conn: sqlite3.Connection, version: int) -> None:
             for name in ACHIEVED_COLUMNS:
                 if name not in have:
                     conn.execute(f"ALTER TABLE points ADD COLUMN {name} REAL")
+        if version < 5 and BUDGET_COLUMN not in {
+                str(r[1]) for r in conn.execute("PRAGMA table_info(points)")}:
+            conn.execute(f"ALTER TABLE points ADD COLUMN {BUDGET_COLUMN} TEXT")
         conn.execute("UPDATE meta SET value=? WHERE key='schema_version'", (str(SCHEMA_VERSION),))
         conn.execute("COMMIT")
     except BaseException:
@@ -168,11 +179,14 @@ def _migrate(conn: sqlite3.Connection, version: int) -> None:
 
 def _point_of(row: Sequence[Any]) -> PointRecord:
     q = row[_N_POINT:_N_POINT + 6]
-    a = row[_N_POINT + 6:]
+    a = row[_N_POINT + 6:_N_POINT + 10]
+    b = row[_N_POINT + 10] if len(row) > _N_POINT + 10 else None
     return PointRecord(*row[:_N_POINT],
                        joints=None if not q or q[0] is None else tuple(float(v) for v in q),
                        achieved=None if not a or a[0] is None else (
-                           float(a[0]), float(a[1]), float(a[2]), float(a[3])))
+                           float(a[0]), float(a[1]), float(a[2]), float(a[3])),
+                       budget=None if b is None else PointBudget.from_json(
+                           b, row[_POINT_COLUMNS.index("bsdf")]))
 
 
 # --- JSON that keeps numpy arrays ----------------------------------------------------------
@@ -1009,16 +1023,17 @@ class RunStore:
     def add_point(self, point: PointRecord) -> bool:
         """Store one point in its own transaction (``BEGIN IMMEDIATE … COMMIT``, fsynced with
         ``synchronous=FULL``). False if (phase, field_index) is stored."""
-        q, a = point.joints, point.achieved
+        q, a, b = point.joints, point.achieved, point.budget
         row = (_point_row(point) + (_NO_JOINTS if q is None else tuple(q))
-               + (_NO_ACHIEVED if a is None else tuple(a)))
+               + (_NO_ACHIEVED if a is None else tuple(a)) + (None if b is None
+                                                              else b.to_json(),))
         with self._tx() as c:
             return c.execute(_INSERT_POINT, row).rowcount == 1
 
     def _point_columns(self) -> tuple[str, ...]:
         v = self.schema_version
-        return (_ALL_COLUMNS if v >= 4 else _POINT_COLUMNS + JOINT_COLUMNS if v >= 2
-                else _POINT_COLUMNS)
+        return (_ALL_COLUMNS if v >= 5 else _ALL_COLUMNS[:-1] if v >= 4
+                else _POINT_COLUMNS + JOINT_COLUMNS if v >= 2 else _POINT_COLUMNS)
 
     def points(self, phase: str | None = "acquire") -> list[PointRecord]:
         """Points of one phase (all phases with None), in field order."""
@@ -1046,12 +1061,10 @@ class RunStore:
         """The points whose phase starts with ``phase_prefix`` ("" for all) as one float
         array per column (NULL → NaN), in (phase, field) order: one SQL query into numpy, no
         :class:`PointRecord` per point, for readers of whole runs (report, compare)."""
-        bad = [c for c in columns if c not in _ALL_COLUMNS or c == "phase"]
+        bad = [c for c in columns if c not in _ALL_COLUMNS or c in ("phase", BUDGET_COLUMN)]
         if bad:
             raise ValueError(f"point_arrays: not a numeric point column: {bad[0]!r}")
-        v = self.schema_version
-        have = set(_ALL_COLUMNS if v >= 4 else _POINT_COLUMNS + JOINT_COLUMNS if v >= 2
-                   else _POINT_COLUMNS)
+        have = set(self._point_columns())
         sel = ", ".join(c if c in have else "NULL" for c in columns)
         q = (f"SELECT {sel} FROM points WHERE substr(phase, 1, ?) = ? "
              "ORDER BY phase, field_index")
@@ -1245,6 +1258,9 @@ def build_metadata(bench: BenchConfig, sequence: SequenceConfig, run_id: str,
         "pinhole_diameter_m": o.pinhole_diameter_m if o else None,
         "focal_length_m": o.focal_length_m if o else None,
         "spot_diameter_m": o.spot_diameter_m if o else None,
+        "omega_det_u_rel": o.omega_det_u_rel if o else None,
+        "detector_linearity_u_rel": o.detector_linearity_u_rel if o else None,
+        "source_drift_rel_per_h": o.source_drift_rel_per_h if o else None,
         "quantity": "BRDF = S_scat / (S_src · Ω_det · cos θi), sr^-1 (paper eq. 1)",
         "angles": "θi, φi, θs, φs in the sample frame S3 (normal +Z, φ from +X = orientation "
                   "mark); stored in rad, exported in deg",

@@ -375,4 +375,6 @@ def _optics(o: dict[str, Any]) -> BenchOptics:
         pinhole_diameter_m=o.get("pinhole_diameter_m"),
         focal_length_m=o.get("focal_length_m"),
         source_drift_rel_per_h=float(o.get("source_drift_rel_per_h", 0.0)),
+        omega_det_u_rel=float(o.get("omega_det_u_rel", 0.0)),
+        detector_linearity_u_rel=float(o.get("detector_linearity_u_rel", 0.0)),
     )

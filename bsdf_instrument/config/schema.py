@@ -621,6 +621,13 @@ BENCH = Struct({
                                         "drift per hour (its stability: the bound u(S_src) "
                                         "carries until two references measure the drift, "
                                         "which is then corrected for)", default=0.0),
+        "omega_det_u_rel": Field(Num("1", 0, 1), "relative standard uncertainty of Ω_det "
+                                 "(each point's budget; 0 = not stated)", default=0.0),
+        "detector_linearity_u_rel": Field(Num("1", 0, 1), "relative standard uncertainty of "
+                                          "the detector's gain between a point's and the "
+                                          "reference's readings (nonlinearity, range "
+                                          "changes; each point's budget; 0 = not stated)",
+                                          default=0.0),
     }, check=_check_optics, note="omega_det_sr, or pinhole_diameter_m + focal_length_m"),
         "detector and source facts (BenchOptics, ASTM E2387 metadata)"),
     "characterisation_file": Field(Text(what="path", path=True), "V_incident / "

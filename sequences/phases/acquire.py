@@ -48,7 +48,6 @@ from typing import Any
 
 import numpy as np
 
-from bsdf_instrument.bsdf import bsdf_uncertainty
 from bsdf_instrument.compensation import distance_rate, field_keys
 from bsdf_instrument.error_model import (
     angle_error,
@@ -64,6 +63,7 @@ from bsdf_instrument.timing import (
     robot_path_times,
     stage_move_time,
 )
+from bsdf_instrument.uncertainty import point_budget
 from bsdf_instrument.units import ARCSEC
 from drivers.errors import CalibrationError, ConfigurationError
 from sequences import logs
@@ -188,14 +188,23 @@ class SourceReference:
     def s_src(self) -> tuple[float, float]:
         """(S_src, its 1σ) now, in A: the reference along the measured slope and the
         uncertainty of that (see the class docstring)."""
+        value, _, u_drift = self.s_src_terms()
+        return value, math.hypot(self.ref["s_src_std"], u_drift)
+
+    def s_src_terms(self) -> tuple[float, float, float]:
+        """(S_src now, the reference reading's own 1σ without the dark's, the drift's 1σ
+        since the reference), in A: the budget's two source components (the dark is one of
+        its own, :mod:`bsdf_instrument.uncertainty`)."""
         dt = max(self.ctx.clock.monotonic() - self.ref["at"], 0.0)
-        s, u_ref = self.ref["s_src"], self.ref["s_src_std"]
+        s = self.ref["s_src"]
+        u_dark = self.ref.get("s_dark_std", 0.0)
+        u_read = math.sqrt(max(self.ref["s_src_std"] ** 2 - u_dark ** 2, 0.0))
         if self.slope is None or abs(self.slope) <= 2.0 * self.slope_u:
             # no slope measured, or one within the references' noise: the bound alone
-            return s, math.hypot(u_ref, s * self.rate * dt / math.sqrt(3))
+            return s, u_read, s * self.rate * dt / math.sqrt(3)
         bend = self.rate if self.slope_change is None else self.slope_change
-        value = s * (1.0 + self.slope * dt)
-        return value, math.hypot(u_ref, s * self.slope_u * dt, s * bend * dt / math.sqrt(3))
+        return (s * (1.0 + self.slope * dt), u_read,
+                math.hypot(s * self.slope_u * dt, s * bend * dt / math.sqrt(3)))
 
 
 def angle_error_rad(ctx: RunContext, table: Any) -> tuple[float, float, float]:
@@ -570,6 +579,9 @@ def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
     from bsdf_instrument.store import PointRecord
 
     slopes = ProfileSlope()
+    optics = ctx.bench.optics
+    u_omega_rel = float(getattr(optics, "omega_det_u_rel", 0.0))
+    u_linearity_rel = float(getattr(optics, "detector_linearity_u_rel", 0.0))
 
     char = ctx.characterisation
     s0_sigma = 0.0 if char is None else float(char.s0_orientation_sigma_rad)
@@ -611,11 +623,15 @@ def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
             mean, sem, n, t = _read(ctx, samples)
             s_scat = mean - ref["s_dark"]
             s_scat_std = math.hypot(sem, ref["s_dark_std"])
-            s_src, s_src_std = source.s_src()
-            value, std = bsdf_uncertainty(s_scat, s_scat_std, s_src, s_src_std, omega, th_i,
-                                          0.0)
-            rel = slopes.relative_error(angles[i], float(value), d_angles[i], rel_angles[i])
-            std = math.hypot(float(std), abs(float(value)) * rel)
+            s_src, u_src, u_drift = source.s_src_terms()
+            sens, angle_model = slopes.sensitivity(angles[i], s_scat / s_src)
+            budget = point_budget(
+                s_meas=mean, u_meas=sem, s_dark=ref["s_dark"], u_dark=ref["s_dark_std"],
+                s_src=s_src, s_src_reference=ref["s_src"], u_src_reference=u_src,
+                u_src_drift=u_drift, omega_det=omega, u_omega_rel=u_omega_rel, theta_i=th_i,
+                u_linearity_rel=u_linearity_rel, u_angle=d_angles[i],
+                angle_sensitivity_rel=sens, angle_model=angle_model)
+            value, std = budget.bsdf, budget.u_c
             true = ctx.observe("point_measured", field_index=i).get("true_bsdf")
             rec = PointRecord(
                 phase=phase.key, field_index=i, theta_i=th_i, phi_i=ph_i, theta_s=th_s,
@@ -624,6 +640,7 @@ def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
                 s_dark=float(ref["s_dark"]), bsdf=float(value), bsdf_std=float(std),
                 orientation_error=math.hypot(control_i, s0_sigma), true_bsdf=true,
                 time=float(t), joints=joints, achieved=achieved,  # type: ignore[arg-type]
+                budget=budget,
             )
             if not ctx.store.add_point(rec):
                 # (phase, field) was stored already: by another process on this run folder, which
@@ -642,28 +659,33 @@ SLOPE_SPAN_RAD = math.radians(10.0)
 
 
 class ProfileSlope:
-    """The angle term of u(BSDF) from the *measured* profile: the relative BSDF change per rad
-    of θs between a point and the last point measured on its series (same θi, φi, φs; the
-    motion order sweeps a series by β, so that neighbour was usually just measured), within
-    :data:`SLOPE_SPAN_RAD`. With that slope s and the point's angle error dθ the term is
-    √((tan θi·dθ)² + 2·(s·dθ)²): the cos θi of eq. 1, the θs slope, and as much again for θi (a
-    lobe that moves with the incidence; a Lambertian sample has s = 0 and keeps the cos θi term
-    alone). A point with no measured neighbour yet takes the paper's eq. 5 (``fallback``)."""
+    """The angle term's sensitivity from the *measured* profile, found along the run: the
+    relative BSDF change per rad of θs between a point and the last point measured on its
+    series (same θi, φi, φs; the motion order sweeps a series by β, so that neighbour was
+    usually just measured), within :data:`SLOPE_SPAN_RAD`. With that slope s the relative
+    sensitivity to the point's angle error dθ is √(tan²θi + 2·s²): the cos θi of eq. 1, the θs
+    slope, and as much again for θi (a lobe that moves with the incidence; a Lambertian sample
+    has s = 0 and keeps the cos θi term alone). A point with no measured neighbour yet (the
+    first of its series, or one farther than the span) takes the paper's eq. 5 (RSS), the
+    Lambertian assumption, √(tan²θi + tan²θs)."""
 
     def __init__(self) -> None:
         self.last: dict[tuple[float, float, float], tuple[float, float]] = {}
 
-    def relative_error(self, field: list[float], value: float, d_angle: float,
-                       fallback: float) -> float:
+    def sensitivity(self, field: list[float], signal: float) -> tuple[float, str]:
+        """(|∂ln BSDF/∂θ| in rad⁻¹, how it was found) for the point of ``field`` whose BSDF is
+        proportional to ``signal`` along its series (S_scat/S_src: θi, Ω_det are constant)."""
+        from bsdf_instrument.uncertainty import ANGLE_LAMBERTIAN, ANGLE_MEASURED
+
         th_i, ph_i, th_s, ph_s = field
         key = (th_i, ph_i, ph_s)
         prev = self.last.get(key)
-        if value > 0:
-            self.last[key] = (th_s, math.log(value))
-        if prev is None or value <= 0 or not 1e-9 < abs(th_s - prev[0]) <= SLOPE_SPAN_RAD:
-            return fallback
-        slope = (math.log(value) - prev[1]) / (th_s - prev[0])
-        return math.hypot(math.tan(th_i) * d_angle, math.sqrt(2.0) * slope * d_angle)
+        if signal > 0:
+            self.last[key] = (th_s, math.log(signal))
+        if prev is None or signal <= 0 or not 1e-9 < abs(th_s - prev[0]) <= SLOPE_SPAN_RAD:
+            return float(lambertian_relative_error(th_i, th_s, 1.0, 1.0)), ANGLE_LAMBERTIAN
+        slope = (math.log(signal) - prev[1]) / (th_s - prev[0])
+        return math.hypot(math.tan(th_i), math.sqrt(2.0) * slope), ANGLE_MEASURED
 
 
 def compare_with_truth(points: list[Any]) -> dict[str, Any] | None:

@@ -121,23 +121,26 @@ def test_the_drift_is_bounded_then_measured_and_corrected(
 
 
 def test_the_angle_term_follows_the_measured_profile() -> None:
-    """u(BSDF)'s angle term: the paper's eq. 5 until a neighbour on the series is measured,
-    then the measured θs slope (a flat, Lambertian profile keeps only the cos θi term)."""
+    """u(BSDF)'s angle sensitivity: the paper's eq. 5 (Lambertian) until a neighbour on the
+    series is measured, then the measured θs slope (a flat, Lambertian profile keeps only the
+    cos θi term)."""
+    from bsdf_instrument.uncertainty import ANGLE_LAMBERTIAN, ANGLE_MEASURED
+
     rad = math.radians
-    d = 20 * math.pi / 180 / 3600
     flat, lobe = acquire.ProfileSlope(), acquire.ProfileSlope()
     first = [rad(40), 0.0, rad(30), rad(180)]
-    assert flat.relative_error(first, 0.3, d, fallback=0.123) == 0.123
-    assert lobe.relative_error(first, 0.3, d, fallback=0.123) == 0.123
+    eq5 = math.hypot(math.tan(rad(40)), math.tan(rad(30)))
+    assert flat.sensitivity(first, 0.3) == pytest.approx((eq5, ANGLE_LAMBERTIAN))
+    assert lobe.sensitivity(first, 0.3) == pytest.approx((eq5, ANGLE_LAMBERTIAN))
     nxt = [rad(40), 0.0, rad(35), rad(180)]
-    assert flat.relative_error(nxt, 0.3, d, 0.123) == pytest.approx(math.tan(rad(40)) * d)
+    assert flat.sensitivity(nxt, 0.3) == pytest.approx((math.tan(rad(40)), ANGLE_MEASURED))
     slope = math.log(0.6 / 0.3) / rad(5)
-    assert lobe.relative_error(nxt, 0.6, d, 0.123) == pytest.approx(
-        math.hypot(math.tan(rad(40)) * d, math.sqrt(2) * slope * d))
+    assert lobe.sensitivity(nxt, 0.6)[0] == pytest.approx(
+        math.hypot(math.tan(rad(40)), math.sqrt(2) * slope))
     other_series = [rad(40), 0.0, rad(40), rad(90)]  # another φs: no neighbour yet
-    assert flat.relative_error(other_series, 0.3, d, 0.5) == 0.5
+    assert flat.sensitivity(other_series, 0.3)[1] == ANGLE_LAMBERTIAN
     far = [rad(40), 0.0, rad(60), rad(180)]  # 25° from the last one: not local
-    assert flat.relative_error(far, 0.3, d, 0.5) == 0.5
+    assert flat.sensitivity(far, 0.3)[1] == ANGLE_LAMBERTIAN
 
 
 def test_closed_loop_points_carry_their_achieved_angles(tmp_path: Path) -> None:

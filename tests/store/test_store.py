@@ -220,7 +220,7 @@ def test_steps_stored_once_in_order_and_a_version_2_store_is_migrated(store: Run
     assert ro.schema_version == 2 and ro.steps("calibrate") == {}
     ro.close()
     rw = RunStore.open(run)
-    assert rw.schema_version == SCHEMA_VERSION == 4 and rw.steps("calibrate") == {}
+    assert rw.schema_version == SCHEMA_VERSION and rw.steps("calibrate") == {}
     assert rw.add_step("calibrate", "try", "0/0", {"row": {}})
     rw.close()
 
@@ -247,7 +247,40 @@ def test_points_carry_achieved_angles_and_a_version_3_store_is_migrated(store: R
     assert ro.schema_version == 3 and [p.achieved for p in ro.points()] == [None, None]
     ro.close()
     rw = RunStore.open(run)
-    assert rw.schema_version == SCHEMA_VERSION == 4
+    assert rw.schema_version == SCHEMA_VERSION
     assert rw.add_point(dataclasses.replace(point(2), achieved=a))
     assert [p.achieved for p in rw.points()] == [None, None, a]
+    rw.close()
+
+
+def test_points_carry_their_budget_and_a_version_4_store_is_migrated(store: RunStore) -> None:
+    """Schema 5 stores each point's uncertainty budget (JSON) and reads it back whole; a
+    version-4 store (no budget column) reads as it is, its points without a budget, and is
+    migrated when writable."""
+    from bsdf_instrument.store import DB_NAME
+    from bsdf_instrument.uncertainty import point_budget
+
+    b = point_budget(s_meas=1e-7, u_meas=1e-11, s_dark=5e-13, u_dark=1e-14, s_src=1e-4,
+                     s_src_reference=1e-4, u_src_reference=1e-9, u_src_drift=2e-9,
+                     omega_det=1.26e-5, u_omega_rel=0.01, theta_i=0.5, u_linearity_rel=1e-3,
+                     u_angle=5e-5, angle_sensitivity_rel=0.6)
+    assert store.add_point(dataclasses.replace(point(0), bsdf=b.bsdf, bsdf_std=b.u_c,
+                                               budget=b))
+    assert store.add_point(point(1))
+    got = store.points()
+    assert got[0].budget == b and got[1].budget is None
+    assert got[0].budget.u_c == pytest.approx(got[0].bsdf_std, rel=1e-12)
+    run = store.run_dir
+    store.close()
+    with sqlite3.connect(run / DB_NAME) as c:  # what version 4 wrote: no budget column
+        c.execute("ALTER TABLE points DROP COLUMN budget")
+        c.execute("UPDATE meta SET value='4' WHERE key='schema_version'")
+    c.close()
+    ro = RunStore.open(run, read_only=True)
+    assert ro.schema_version == 4 and [p.budget for p in ro.points()] == [None, None]
+    ro.close()
+    rw = RunStore.open(run)
+    assert rw.schema_version == SCHEMA_VERSION == 5
+    assert rw.add_point(dataclasses.replace(point(2), bsdf=b.bsdf, budget=b))
+    assert [p.budget for p in rw.points()] == [None, None, b]
     rw.close()
