@@ -261,7 +261,7 @@ def write_abg_export(store: RunStore, path: str | Path | None = None, *,
     """Fit the run's points of ``phase`` and write ``<phase>.abg.json`` (fits, covariance,
     residuals) with ``.opticstudio.txt``, ``.fred.txt`` and ``.tracepro.txt`` beside it and its
     ``.meta.json``; refused (nothing written) where a fit is or beyond ``max_extrapolated``."""
-    from .exports import ALL_PHASES, _output, merged_points, write_with_metadata
+    from .exports import ALL_PHASES, _output, export_e2387, merged_points, write_with_metadata
 
     points = merged_points([store])[0][1] if phase == ALL_PHASES else store.points(phase)
     fits, prov = fit_run(points)
@@ -278,4 +278,5 @@ def write_abg_export(store: RunStore, path: str | Path | None = None, *,
     }
     return write_with_metadata(out, inside, abg_json(name, store.run_id, fits, prov)
                                .encode("utf-8"), "abg", prov, max_extrapolated,
-                               {"run": store.run_id}, others)
+                               {"run": store.run_id}, others,
+                               e2387=export_e2387(store, points))

@@ -42,6 +42,7 @@ from scipy.spatial import QhullError, cKDTree
 
 from drivers.errors import ConfigurationError
 
+from .e2387 import comment_lines, e2387_metadata, with_xml_comment, xml_comment
 from .provenance import (
     EXTRAPOLATED,
     INTERPOLATED,
@@ -55,6 +56,7 @@ from .provenance import (
     metadata_text,
 )
 from .store import PointRecord, RunStore, confined, write_run_file
+from .uncertainty import KEYS
 
 Arr = NDArray[np.float64]
 
@@ -63,13 +65,19 @@ Arr = NDArray[np.float64]
 #: it (achieved); ``control_error_estimated_arcsec``: the control error acquire *estimated* for
 #: the point (eq. 19's input), not a measurement; ``achieved_*_deg``: the angles a measurement at
 #: the point shows were realised (closed-loop fine control's kept S3 measurement), empty where
-#: nothing was measured there
+#: nothing was measured there; ``u_<component>_sr-1``: each budget component's contribution
+#: |c|·u(x) to ``bsdf_std_sr-1`` (the combined standard uncertainty, their root-sum-square),
+#: ``angle_sensitivity_per_rad`` the angle term's |∂ln BSDF/∂θ| and ``angle_model`` how it was
+#: found, ``U_bsdf_sr-1`` the expanded uncertainty k·u with ``coverage_factor`` k
+#: (:mod:`bsdf_instrument.uncertainty`); empty for a point stored without its budget
+BUDGET_CSV_COLUMNS = (*(f"u_{k}_sr-1" for k in KEYS), "angle_sensitivity_per_rad",
+                      "angle_model", "coverage_factor", "U_bsdf_sr-1")
 CSV_COLUMNS = ("phase", "field_index", "theta_i_deg", "phi_i_deg", "theta_s_deg", "phi_s_deg",
                "bsdf_sr-1", "bsdf_std_sr-1", "beta_deg", "s_scat_A", "s_scat_std_A", "s_src_A",
                "s_dark_A", "control_error_estimated_arcsec", "true_bsdf_sr-1", "time_s",
                *(f"joint_{k}_deg" for k in range(1, 7)),
                "achieved_theta_i_deg", "achieved_phi_i_deg", "achieved_theta_s_deg",
-               "achieved_phi_s_deg")
+               "achieved_phi_s_deg", *BUDGET_CSV_COLUMNS)
 SYMMETRIES = ("PlaneSymmetrical", "Asymmetrical")
 _ARCSEC = math.pi / 180 / 3600
 
@@ -108,16 +116,38 @@ class Written:
 
 def write_with_metadata(out: Path, inside: bool, data: bytes, fmt: str, prov: Provenance,
                         max_extrapolated: float | None, extra: dict[str, object] | None = None,
-                        others: dict[Path, bytes] | None = None) -> Written:
+                        others: dict[Path, bytes] | None = None, *,
+                        e2387: dict[str, object] | None = None) -> Written:
     """Write an export, the files that go with it (``others``) and ``<file>.meta.json``
-    (format, :class:`Provenance`, threshold, ``extra``); the caller has already checked the
-    threshold, so a refused export writes nothing."""
+    (format, :class:`Provenance`, threshold, ``extra``, the ASTM E2387 block ``e2387``:
+    :func:`export_e2387`); the caller has already checked the threshold, so a refused export
+    writes nothing."""
+    if e2387 is not None:
+        extra = {**(extra or {}), "e2387": e2387}
     meta = metadata_path(out)
     _write(out, inside, data)
     for path, body in (others or {}).items():
         _write(path, inside, body)
     _write(meta, inside, metadata_text(fmt, prov, max_extrapolated, extra).encode("utf-8"))
     return Written(out, prov, meta, tuple(others or {}))
+
+
+# --- ASTM E2387 metadata ------------------------------------------------------------------
+def export_e2387(store: RunStore, points: list[PointRecord]) -> dict[str, object]:
+    """The E2387 block of an export of ``points`` of ``store``'s run
+    (:func:`bsdf_instrument.e2387.e2387_metadata`, with the points' incidences)."""
+    d = 180.0 / math.pi
+    inc = sorted({(round(p.theta_i * d, 6), round(p.phi_i * d % 360.0, 6)) for p in points})
+    return e2387_metadata(store.metadata, inc)
+
+
+def lbnl_xml_metadata(store: RunStore, points: list[PointRecord], xml: bytes
+                      ) -> tuple[bytes, dict[str, object]]:
+    """The LBNL XML export's metadata block: (``xml`` with an XML comment after its
+    declaration holding the E2387 items and the measured points with u(BSDF) and U, the
+    E2387 block for ``write_with_metadata(..., e2387=...)``). For ``lbnl_xml.py`` to call."""
+    block = export_e2387(store, points)
+    return with_xml_comment(xml, xml_comment(block, points)), block
 
 
 # --- CSV -------------------------------------------------------------------------------------
@@ -166,8 +196,21 @@ def _csv_rows(store: RunStore, points: list[PointRecord], run: str | None = None
                      _fmt(p.s_scat_std), _fmt(p.s_src), _fmt(p.s_dark),
                      _fmt(p.orientation_error, 1 / _ARCSEC), _fmt(p.true_bsdf), _fmt(p.time),
                      *(_fmt(q, d) for q in (p.joints or (None,) * 6)),
-                     *(_fmt(a, d) for a in (p.achieved or (None,) * 4))])
+                     *(_fmt(a, d) for a in (p.achieved or (None,) * 4)),
+                     *_budget_cells(p)])
     return rows
+
+
+def _budget_cells(p: PointRecord) -> list[object]:
+    """The :data:`BUDGET_CSV_COLUMNS` of a point (empty without a stored budget)."""
+    b = p.budget
+    if b is None:
+        return [""] * len(BUDGET_CSV_COLUMNS)
+    by = {c.key: c for c in b.components}
+    angle = by.get("angle")
+    sens = (angle.sensitivity / abs(b.bsdf) if angle is not None and b.bsdf else None)
+    return [*(_fmt(by[k].contribution) if k in by else "" for k in KEYS), _fmt(sens),
+            b.angle_model, _fmt(b.k), _fmt(b.expanded)]
 
 
 def export_csv(store: RunStore, path: str | Path | None = None, *, phase: str | None = "acquire",
@@ -197,7 +240,8 @@ def write_csv(store: RunStore, path: str | Path | None = None, *, phase: str | N
     w.writerow(CSV_COLUMNS)
     w.writerows(_csv_rows(store, points))
     return write_with_metadata(out, inside, f.getvalue().encode("utf-8"), "csv",
-                               csv_provenance(len(points)), None, {"run": store.run_id})
+                               csv_provenance(len(points)), None, {"run": store.run_id},
+                               e2387=export_e2387(store, points))
 
 
 # --- merging acquire phases and runs ---------------------------------------------------
@@ -266,11 +310,14 @@ def write_merged_csv(stores: list[RunStore], path: str | Path) -> Written:
     w = csv.writer(f)
     w.writerow(MERGED_CSV_COLUMNS)
     n = 0
+    everything: list[PointRecord] = []
     for store, points in merged_points(stores):
         w.writerows(_csv_rows(store, points, run=store.run_id))
         n += len(points)
+        everything += points
     return write_with_metadata(out, False, f.getvalue().encode("utf-8"), "csv",
-                               csv_provenance(n), None, {"runs": [s.run_id for s in stores]})
+                               csv_provenance(n), None, {"runs": [s.run_id for s in stores]},
+                               e2387=export_e2387(stores[0], everything))
 
 
 def export_merged_zemax(stores: list[RunStore], path: str | Path, **options: object) -> Path:
@@ -290,12 +337,14 @@ def write_merged_zemax(stores: list[RunStore], path: str | Path, *,
     check_extrapolated(table.provenance, max_extrapolated, "zemax")
     runs = ", ".join(s.run_id for s, _ in merged)
     sample = stores[0].metadata.get("sample", {}).get("id", "")
-    extra = (f"runs {runs} (acquire phases merged); sample {sample}",)
+    block = export_e2387(stores[0], points)
+    extra = (f"runs {runs} (acquire phases merged); sample {sample}", *comment_lines(block))
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     text = zemax_text(ZemaxBsdf(**{**table.__dict__, "comments": extra + table.comments}))
     return write_with_metadata(out, False, text.encode("utf-8"), "zemax", table.provenance,
-                               max_extrapolated, {"runs": [s.run_id for s in stores]})
+                               max_extrapolated, {"runs": [s.run_id for s in stores]},
+                               e2387=block)
 
 
 # --- frames --------------------------------------------------------------------------------
@@ -648,8 +697,9 @@ def write_zemax_export(store: RunStore, path: str | Path | None = None, *,
     check_extrapolated(table.provenance, max_extrapolated, "zemax")
     out, inside = _output(store, path, f"{phase}.bsdf", within_run)
     meta = store.metadata
+    block = export_e2387(store, points)
     extra = (f"run {store.run_id}; sample {meta.get('sample', {}).get('id', '')}; "
-             f"wavelength_m {meta.get('wavelength_m')}",)
+             f"wavelength_m {meta.get('wavelength_m')}", *comment_lines(block))
     text = zemax_text(ZemaxBsdf(**{**table.__dict__, "comments": extra + table.comments}))
     return write_with_metadata(out, inside, text.encode("utf-8"), "zemax", table.provenance,
-                               max_extrapolated, {"run": store.run_id})
+                               max_extrapolated, {"run": store.run_id}, e2387=block)

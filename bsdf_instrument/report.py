@@ -493,9 +493,35 @@ def _angle_error(store: RunStore, calibration: Any) -> tuple[float | None, str]:
     return None, ""
 
 
+def _point_budget(store: RunStore, arr: dict[str, np.ndarray]
+                  ) -> tuple[list[tuple[str, ...]] | None, str]:
+    """The budget table of the acquire point whose relative u(BSDF) is the median (a typical
+    point, not the best or the worst), and the sentence above it."""
+    from .report_page import point_budget_rows
+
+    rel = arr["bsdf_std"] / np.abs(arr["bsdf"])
+    good = np.flatnonzero(np.isfinite(rel))
+    if not good.size:
+        return None, "No acquired point: no budget."
+    k = int(good[np.argsort(rel[good])[(good.size - 1) // 2]])
+    phase = "acquire"
+    p = store.point(phase, int(arr["field_index"][k]))
+    if p is None or p.budget is None:
+        return None, ("The points of this run were stored without their budget (a store "
+                      "written before the budget was stored): u(BSDF) alone.")
+    d = math.degrees
+    return point_budget_rows(p), (
+        f"Point {p.field_index} of {phase} (θi {d(p.theta_i):.4g}°, φi {d(p.phi_i):.4g}°, θs "
+        f"{d(p.theta_s):.4g}°, φs {d(p.phi_s):.4g}°; BSDF {p.bsdf:.5g} sr⁻¹), the median "
+        "relative u(BSDF) of the run: eq. 1's inputs, uncorrelated, combined by root-sum-"
+        "square (GUM); angle term: " + p.budget.angle_model + ". Every point's components "
+        "are in the CSV export (u_* columns).")
+
+
 REPORT_PAGE = "report.html"
 #: the point columns the report reads (one query; fewer columns, fewer Python objects)
-REPORT_COLUMNS = ("theta_i", "phi_i", "theta_s", "phi_s", "bsdf", "bsdf_std", "true_bsdf")
+REPORT_COLUMNS = ("theta_i", "phi_i", "theta_s", "phi_s", "bsdf", "bsdf_std", "true_bsdf",
+                  "field_index")
 
 
 def write_report(run_dir: str | Path, rel_error: RelError | None = None, *,
@@ -551,9 +577,11 @@ def write_report(run_dir: str | Path, rel_error: RelError | None = None, *,
                     f"{err / ARCSEC:.2f} --theta-i {min(ti, 89):g} --theta-s {min(ts, 89):g}`).")
         else:
             budget, note = None, "No control error measured or recorded: no budget."
+        point_rows, point_note = _point_budget(store, arr)
         page = render(run_id=store.run_id, status=store.status, metadata=store.metadata,
                       findings=read_findings(store.log_path), notes=sel.notes(),
-                      budget=budget, budget_note=note, figures=figures)
+                      budget=budget, budget_note=note, figures=figures,
+                      point_budget=point_rows, point_note=point_note)
         out.append(write_run_file(plots / REPORT_PAGE, page.encode("utf-8")))
         if store.writable:
             store.record_event("report_written", files=[str(p) for p in out])

@@ -189,6 +189,27 @@ def budget_rows(control_rad: float, source: str, theta_i_deg: float,
     ]
 
 
+def point_budget_rows(point: Any) -> list[tuple[str, ...]]:
+    """One point's uncertainty budget (:class:`~bsdf_instrument.uncertainty.PointBudget`):
+    (component, quantity, u(x), sensitivity c, contribution |c|·u, share of u_c²) rows, then
+    the combined and the expanded uncertainty."""
+    b = point.budget
+    shares = b.shares()
+    rows: list[tuple[str, ...]] = [
+        (c.name, c.quantity, f"{c.u:.3g} {c.unit}", f"{c.sensitivity:.4g} sr⁻¹/{c.unit}",
+         f"{c.contribution:.3g} sr⁻¹", f"{shares[c.key]:.1%}") for c in b.components]
+    rows.append(("combined standard uncertainty u_c", "BSDF", "", "",
+                 f"{b.u_c:.3g} sr⁻¹ ({b.u_c / abs(b.bsdf):.2e} of the BSDF)"
+                 if b.bsdf else f"{b.u_c:.3g} sr⁻¹", "100%"))
+    rows.append((f"expanded uncertainty U (k = {b.k:g})", "BSDF", "", "",
+                 f"{b.expanded:.3g} sr⁻¹", ""))
+    return rows
+
+
+POINT_BUDGET_HEAD = ("component", "quantity x", "u(x)", "sensitivity c = ∂BSDF/∂x",
+                     "contribution |c|·u(x)", "share of u_c²")
+
+
 def flatten(data: Any, prefix: str = "") -> list[tuple[str, str]]:
     """Nested metadata as ("a.b", value) rows."""
     if isinstance(data, dict):
@@ -216,7 +237,8 @@ border:1px solid #ddd}figure{margin:1em 0}figcaption{font-size:90%;color:#444}
 
 def render(*, run_id: str, status: str, metadata: dict[str, Any], findings: Findings,
            notes: Sequence[str], budget: Sequence[Sequence[str]] | None, budget_note: str,
-           figures: Sequence[Figure]) -> str:
+           figures: Sequence[Figure], point_budget: Sequence[Sequence[str]] | None = None,
+           point_note: str = "") -> str:
     """The page's HTML text."""
     e = html.escape
     sample = metadata.get("sample")
@@ -257,6 +279,10 @@ def render(*, run_id: str, status: str, metadata: dict[str, Any], findings: Find
         parts.append(_table(budget, ("quantity", "value", "source")))
     else:
         parts.append(f"<p>{e(budget_note)}</p>")
+    parts.append("<h2>Uncertainty budget of one point</h2>")
+    parts.append(f"<p>{e(point_note)}</p>")
+    if point_budget:
+        parts.append(_table(point_budget, POINT_BUDGET_HEAD))
     parts.append("<h2>Metadata</h2>")
     parts.append(_table(flatten(metadata), ("item", "value")))
     parts.append("<p style='font-size:80%'>″ = arcsec. Written by bsdf-bench report; "

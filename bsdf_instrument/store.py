@@ -1046,6 +1046,14 @@ class RunStore:
             rows = self._conn.execute(q + " ORDER BY phase, field_index", args).fetchall()
         return [_point_of(r) for r in rows]
 
+    def point(self, phase: str, field_index: int) -> PointRecord | None:
+        """The point of ``phase`` stored under ``field_index``, or None."""
+        q = (f"SELECT {', '.join(self._point_columns())} FROM points WHERE phase=? AND "
+             "field_index=?")
+        with self._lock:
+            row = self._conn.execute(q, (phase, int(field_index))).fetchone()
+        return None if row is None else _point_of(row)
+
     def points_after(self, row: int = 0) -> tuple[list[PointRecord], int]:
         """The points stored after database row ``row``, in the order they were stored, and
         the last row read (``row`` when there is none): a reader following a run
