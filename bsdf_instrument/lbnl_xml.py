@@ -273,7 +273,13 @@ def write_lbnl_export(store: RunStore, path: str | Path | None = None, *,
     """The run's points of ``phase`` as ``<phase>.xml`` (tensor tree) and its ``.meta.json``
     (checkBSDF's figures, the hemispherical reflectance per tree incidence, the tree's
     incidences outside the measured θi); refused (nothing written) beyond ``max_extrapolated``."""
-    from .exports import ALL_PHASES, _output, merged_points, write_with_metadata
+    from .exports import (
+        ALL_PHASES,
+        _output,
+        lbnl_xml_metadata,
+        merged_points,
+        write_with_metadata,
+    )
 
     points = merged_points([store])[0][1] if phase == ALL_PHASES else store.points(phase)
     if not points:
@@ -281,7 +287,9 @@ def write_lbnl_export(store: RunStore, path: str | Path | None = None, *,
     prov = _provenance(points)
     check_extrapolated(prov, max_extrapolated, "lbnl-xml")
     name = str(store.metadata.get("sample", {}).get("id", "") or "sample")
-    data = xml_bytes(points, name)
+    # the E2387 items and the points with u(BSDF) as a comment after the declaration: the
+    # file checked below is the file written
+    data, e2387 = lbnl_xml_metadata(store, points, xml_bytes(points, name))
     grid = TreeGrid.of(ORDER)
     theta_deg = np.degrees(grid.theta_i)
     with tempfile.TemporaryDirectory(prefix="bsdf-xml-") as tmp:
@@ -299,4 +307,4 @@ def write_lbnl_export(store: RunStore, path: str | Path | None = None, *,
         "hemispherical_reflectance": [{"theta_i_deg": round(float(t), 4), "value": h}
                                       for t, h in zip(theta_deg, hemi, strict=True)],
         "component": "Radiance front reflection = XML Reflection Back = checkBSDF Interior "
-                     "Refl"})
+                     "Refl"}, e2387=e2387)

@@ -54,6 +54,10 @@ def test_lambertian_xml_reads_back_rho_through_radiance(new_store, capsys) -> No
     assert meta["tensor_tree"]["incidences_outside_measured_theta_i"] == int(
         np.sum(grid.theta_i > math.radians(75)))
     assert "TIS from measured" in err
+    # the E2387 block in the metadata and, as a comment the tools skip, in the XML itself
+    assert meta["e2387"]["uncertainty"] and meta["e2387"]["sample"]
+    head = body[:body.index(b"<WindowElement")]
+    assert b"<!--" in head and b"u_bsdf_sr-1" in head
 
 
 def test_lobe_xml_returns_the_exports_values_at_cell_centres(new_store, capsys) -> None:  # type: ignore[no-untyped-def]
