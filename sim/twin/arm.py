@@ -73,17 +73,17 @@ def gravity_torques(model: ArmModel, q: Arr, masses: Arr, coms: Arr, payload_kg:
     upright (g along −z). The sign is the direction gravity turns the joint."""
     F = joint_frames(model, q)  # (N, 7, 4, 4)
     R, o = F[..., :3, :3], F[..., :3, 3]
-    c = o[:, 1:] + np.einsum("nkij,kj->nki", R[:, 1:], coms)  # (N, 6, 3) link CoMs in base
+    c = o[:, 1:] + (R[:, 1:] @ np.asarray(coms, float)[..., None])[..., 0]  # (N, 6, 3) CoMs
     cp = o[:, 6] + R[:, 6] @ np.asarray(payload_cog_m, float)
-    pts = np.concatenate([c, cp[:, None]], axis=1)  # (N, 7, 3)
     w = np.concatenate([masses, [payload_kg]]) * G  # weights (N)
-    tau = np.empty(q.shape)
-    for i in range(6):
-        r = pts[:, i:] - o[:, i, None]  # lever from joint i's axis point (frame i−1 origin)
-        # (r × (0, 0, −w))·z = w·(r_x z_y − r_y z_x)
-        z = R[:, i, :, 2]
-        tau[:, i] = np.sum(w[i:] * (r[..., 0] * z[:, None, 1] - r[..., 1] * z[:, None, 0]), -1)
-    return tau
+    # Σ_{k≥i} w_k·(r_kx z_y − r_ky z_x) with r_k = p_k − o_i splits into the suffix sums of
+    # w_k·p_k and of w_k, minus o_i times the latter: no loop over the joints (per move)
+    wp = np.concatenate([c, cp[:, None]], axis=1) * w[:, None]  # (N, 7, 3)
+    S = np.cumsum(wp[:, ::-1], axis=1)[:, :0:-1]  # (N, 6, 3): Σ_{k≥i} w_k·p_k, i = 0..5
+    W = np.cumsum(w[::-1])[:0:-1]  # (6,): Σ_{k≥i} w_k
+    oi, z = o[:, :6], R[:, :6, :, 2]  # joint i's axis point (frame i−1 origin) and axis
+    return (z[..., 1] * (S[..., 0] - oi[..., 0] * W)
+            - z[..., 0] * (S[..., 1] - oi[..., 1] * W))
 
 
 @dataclass(frozen=True)
@@ -255,4 +255,6 @@ class ArmErrorModel:
             return R, t
         w = rng.normal(scale=self.repeat_rot_rad, size=(len(R), 3))
         d = rng.normal(scale=self.repeat_pos_m, size=(len(R), 3))
-        return so3.rotvec_to_matrix(w) @ R, t + d
+        # one move (a batch of one): the Python-float exponential, not the stacked one
+        E = so3.rotvec_to_matrix(w[0])[None] if len(R) == 1 else so3.rotvec_to_matrix(w)
+        return E @ R, t + d

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from bsdf_instrument import so3
 from bsdf_instrument.frames import Frame
 from bsdf_instrument.kinematics import arm as arm_model
 from bsdf_instrument.kinematics import forward, joint_frames, random_joints
@@ -232,3 +233,37 @@ def test_the_twins_move_time_is_the_time_models_joint_space_time() -> None:
     t0 = tw.clock.monotonic()
     robot.move_to(Pose(cur_R, cur_t))  # a null move costs nothing
     assert tw.clock.monotonic() == t0
+
+
+def test_gravity_torques_agree_with_the_sum_over_the_links_beyond_each_joint() -> None:
+    """The suffix-sum form (no loop over the joints) is the lever sum joint by joint."""
+    model = arm_model("UR10e")
+    masses, coms = link_masses(model)
+    pm, pc = 2.5, np.array([0.02, 0.01, 0.06])
+    q = random_joints(model, 50, np.random.default_rng(11))
+    F = joint_frames(model, q)
+    R, o = F[..., :3, :3], F[..., :3, 3]
+    pts = np.concatenate([o[:, 1:] + np.einsum("nkij,kj->nki", R[:, 1:], coms),
+                          (o[:, 6] + R[:, 6] @ pc)[:, None]], axis=1)
+    w = np.concatenate([masses, [pm]]) * 9.80665
+    ref = np.empty(q.shape)
+    for i in range(6):
+        r, z = pts[:, i:] - o[:, i, None], R[:, i, :, 2]
+        ref[:, i] = np.sum(w[i:] * (r[..., 0] * z[:, None, 1] - r[..., 1] * z[:, None, 0]), -1)
+    tau = gravity_torques(model, q, masses, coms, pm, pc)
+    np.testing.assert_allclose(tau, ref, rtol=0, atol=1e-11 * np.abs(ref).max())
+    np.testing.assert_array_equal(gravity_torques(model, q[:1], masses, coms, pm, pc), tau[:1])
+
+
+def test_one_move_draws_the_repeat_error_as_a_batch_does(twin: Twin) -> None:
+    """A batch of one (a move) takes the Python-float exponential: the same pose as the stacked
+    path of a larger batch, to rounding, from the same draws."""
+    q = np.asarray(twin.arm_setup.home_joints, float)[None]
+    one = twin.arm.actual(q, np.random.default_rng(4))
+    rng = np.random.default_rng(4)
+    R, t = twin.arm.reached(q)
+    w = rng.normal(scale=twin.arm.repeat_rot_rad, size=(1, 3))
+    d = rng.normal(scale=twin.arm.repeat_pos_m, size=(1, 3))
+    np.testing.assert_allclose(one[0], so3.quat_to_matrix(so3.rotvec_to_quat(w)) @ R,
+                               rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(one[1], t + d)
