@@ -13,7 +13,9 @@ axis and centre (the detector block's axis, sec. 4.2).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -35,10 +37,25 @@ def _frozen(a: ArrayLike, shape: tuple[int, ...], what: str) -> np.ndarray:
     return arr
 
 
-def _rotation_defect(R: np.ndarray) -> tuple[float, float]:
-    """(max |RᵀR − I|, det R) of one finite 3×3 matrix, in Python floats: a frame is built at
-    every move, and numpy's per-call overhead is most of the cost at this size."""
-    (a, b, c), (d, e, f), (g, h, i) = R.tolist()  # columns u = (a, d, g), v, w
+def _frozen_rows(a: ArrayLike, shape: tuple[int, ...], what: str) -> tuple[np.ndarray, list[Any]]:
+    """:func:`_frozen` and the values as Python lists (``tolist``), finiteness tested on those:
+    one conversion serves the test and :func:`_rotation_defect` (a frame is built per move)."""
+    arr = np.array(a, dtype=float)
+    if arr.shape != shape:
+        raise ValueError(f"{what} must have shape {shape}, got {arr.shape}")
+    rows = arr.tolist()
+    flat = rows if arr.ndim == 1 else [v for row in rows for v in row]
+    if not all(map(math.isfinite, flat)):
+        raise ValueError(f"{what} must be finite, got {rows}")
+    arr.setflags(write=False)
+    return arr, rows
+
+
+def _rotation_defect(R: np.ndarray | list[list[float]]) -> tuple[float, float]:
+    """(max |RᵀR − I|, det R) of one finite 3×3 matrix (or its rows), in Python floats: a frame
+    is built at every move, and numpy's per-call overhead is most of the cost at this size."""
+    rows = R.tolist() if isinstance(R, np.ndarray) else R
+    (a, b, c), (d, e, f), (g, h, i) = rows  # columns u = (a, d, g), v, w
     gram = (a * a + d * d + g * g - 1.0, b * b + e * e + h * h - 1.0, c * c + f * f + i * i - 1.0,
             a * b + d * e + g * h, a * c + d * f + g * i, b * c + e * f + h * i)
     det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
@@ -69,9 +86,9 @@ class Frame:
     parent: str
 
     def __post_init__(self) -> None:
-        R = _frozen(self.rotation, (3, 3), f"frame {self.name!r} rotation")
-        o = _frozen(self.origin, (3,), f"frame {self.name!r} origin")
-        defect, det = _rotation_defect(R)
+        R, rows = _frozen_rows(self.rotation, (3, 3), f"frame {self.name!r} rotation")
+        o, _ = _frozen_rows(self.origin, (3,), f"frame {self.name!r} origin")
+        defect, det = _rotation_defect(rows)
         if defect > _ORTHO_TOL or det <= 0:
             raise ValueError(
                 f"frame {self.name!r} rotation is not a proper rotation (orthonormal, det +1)"
