@@ -670,8 +670,8 @@ def move_together(ctx: RunContext, rotation: Arr, translation: Arr, beta: float,
     if target_joints is not None and guard.controller_ik is not False:
         with logs.bound(instrument="robot"):
             _ask_controller_ik(ctx, guard, robot, pose, target_joints)
-    ctx.log.debug("robot_move", joint_move=False)
-    ctx.log.debug("stage_move", beta_deg=math.degrees(beta), overlapped=True)
+    # one record for both (the stage's target on the robot's): a log line per point less
+    ctx.log.debug("robot_move", joint_move=False, overlapped=True, beta_deg=math.degrees(beta))
     try:
         with logs.bound(instrument="robot"):
             robot.start_move(pose)

@@ -135,3 +135,26 @@ def test_overlap_clearance_covers_the_path_with_the_whole_sweep() -> None:
     bad = overlap_clearance(bench.safety_limits, char, R[:1], t[:1] * np.nan, R[1:2], t[1:2],
                             b[:1], b[1:2])
     assert bad[0] == -np.inf
+
+
+class _Records:
+    """A phase logger that keeps (event, items) of every call."""
+
+    def __init__(self) -> None:
+        self.records: list[tuple[str, dict[str, Any]]] = []
+
+    def debug(self, event: str, **items: Any) -> None:
+        self.records.append((event, items))
+
+    info = warning = error = debug
+
+
+def test_moving_together_is_one_robot_move_record_with_the_stage_target() -> None:
+    """The log counts moves before they are made: a move of both is one ``robot_move`` record
+    that names the stage's target (one log line per point, not two)."""
+    ctx, _guard, plan, _twin = _setup()
+    ctx.log = _Records()  # type: ignore[assignment]
+    move_together(ctx, *plan.pose(1), float(plan.beta[1]), planned=0)
+    moves = [(e, i) for e, i in ctx.log.records if e in ("robot_move", "stage_move")]
+    assert moves == [("robot_move", {"joint_move": False, "overlapped": True,
+                                     "beta_deg": pytest.approx(np.degrees(plan.beta[1]))})]
