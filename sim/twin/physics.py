@@ -395,8 +395,8 @@ class Twin:
         return self.true_state().parked
 
     def _parked(self, flange: Frame) -> bool:
-        d = np.linalg.norm(flange.origin - self.park_pose.origin)
-        return bool(d < self.params.robot.park_tolerance_m)
+        d = math.dist(flange.origin.tolist(), self.park_pose.origin.tolist())
+        return d < self.params.robot.park_tolerance_m
 
     def s3_in_s0(self, flange: Frame | None = None) -> Frame:
         """True S3 in S0 for an actual flange pose (the current one by default)."""

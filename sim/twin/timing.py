@@ -127,8 +127,23 @@ def time_model(params: TwinParams, *, samples: int = 5, nplc: float = 1.0,
 
 def robot_move_s(p: RobotParams, angle_rad: ArrayLike, distance_m: ArrayLike) -> np.ndarray:
     """Move time: the slower trapezoidal profile (reorientation, translation) + settle; 0 for a
-    null move."""
-    return robot_time_for(angle_rad, distance_m, _robot_model(p))
+    null move. Python floats (one move) take :func:`_trapezoid_1`: the same operations in
+    IEEE arithmetic, so the same bits, without numpy's per-call cost."""
+    m = _robot_model(p)
+    if type(angle_rad) is float and type(distance_m) is float:
+        if not (angle_rad > m.robot_min_move_rad or distance_m > m.robot_min_move_m):
+            return 0.0  # type: ignore[return-value]
+        return max(  # type: ignore[return-value]
+            _trapezoid_1(angle_rad, m.robot_angular_speed_rad_s, m.robot_angular_accel_rad_s2),
+            _trapezoid_1(distance_m, m.robot_linear_speed_m_s, m.robot_linear_accel_m_s2),
+        ) + m.robot_settle_s
+    return robot_time_for(angle_rad, distance_m, m)
+
+
+def _trapezoid_1(distance: float, speed: float, accel: float) -> float:
+    """:func:`bsdf_instrument.timing.trapezoid_time` of one Python float (bit for bit)."""
+    d = abs(distance)
+    return 2.0 * math.sqrt(d / accel) if d < speed * speed / accel else d / speed + speed / accel
 
 
 def robot_joint_move_s(p: RobotParams, arm: ArmSetup, dq: ArrayLike, moved: bool = True,
@@ -147,8 +162,16 @@ def robot_joint_move_s(p: RobotParams, arm: ArmSetup, dq: ArrayLike, moved: bool
 
 
 def stage_move_s(p: DetectorParams, delta_rad: ArrayLike) -> np.ndarray:
-    """Stage time: trapezoidal profile over |Δβ| + settle (0 for a null move)."""
-    return stage_move_time(0.0, delta_rad, _stage_model(p))
+    """Stage time: trapezoidal profile over |Δβ| + settle (0 for a null move); a Python float
+    (one move) through :func:`_trapezoid_1`, bit for bit."""
+    m = _stage_model(p)
+    if type(delta_rad) is float:
+        d = abs(delta_rad)
+        if not d > m.stage_min_move_rad:
+            return 0.0  # type: ignore[return-value]
+        return (_trapezoid_1(d, m.stage_speed_rad_s, m.stage_accel_rad_s2)  # type: ignore[return-value]
+                + m.stage_settle_s)
+    return stage_move_time(0.0, delta_rad, m)
 
 
 def radiometer_read_s(p: RadiometerParams, n: int, nplc: float) -> float:

@@ -48,3 +48,21 @@ def test_a_zero_speed_is_refused_with_its_name() -> None:
     """Refused where the parameter is set (its range), before any time is computed from it."""
     with pytest.raises(ConfigurationError, match=r"detector\.speed_deg_s"):
         TwinParams().with_overrides({"detector.speed_deg_s": 0.0})
+
+
+def test_one_move_in_python_floats_is_the_vectorised_model_bit_for_bit() -> None:
+    """A move's floats take the scalar path: the same times to the bit as the arrays (both
+    sides of the trapezoid's reach, null moves, the thresholds)."""
+    rng = np.random.default_rng(8)
+    m = twin_timing.time_model(P)
+    angle = np.concatenate([rng.uniform(0, 3, 300), np.geomspace(1e-12, 1e-2, 60), [0.0, 1e-9]])
+    dist = np.concatenate([rng.uniform(0, 1, 300), np.geomspace(1e-12, 1e-2, 60), [0.0, 1e-9]])
+    rng.shuffle(dist)
+    beta = np.concatenate([rng.uniform(-3, 3, 300), np.geomspace(1e-12, 1e-1, 60), [0.0, -1e-9]])
+    vec_r = robot_time_for(angle, dist, m)
+    vec_s = stage_move_time(0.0, beta, m)
+    for k in range(len(angle)):
+        got = twin_timing.robot_move_s(P.robot, float(angle[k]), float(dist[k]))
+        assert type(got) is float and got == vec_r[k]
+        got = twin_timing.stage_move_s(P.detector, float(beta[k]))
+        assert type(got) is float and got == vec_s[k]
