@@ -88,6 +88,12 @@ def _output(store: RunStore, path: str | Path | None, default: str, within_run: 
     return out, inside
 
 
+def output_path(store: RunStore, path: str | Path | None, default: str) -> tuple[Path, bool]:
+    """Where an export of ``store`` goes (``path``, else RUN_DIR/exports/``default``) and
+    whether that is inside the run folder (for :func:`write_with_metadata`)."""
+    return _output(store, path, default, False)
+
+
 def _write(out: Path, inside: bool, data: bytes) -> None:
     """Write an export; inside the run folder never through a link (:func:`write_run_file`)."""
     if inside:

@@ -1005,6 +1005,20 @@ class RunStore:
             rows = self._conn.execute(q + " ORDER BY id", args).fetchall()
         return {(str(k), str(key)): loads(d) for k, key, d in rows}
 
+    def steps_after(self, row: int = 0) -> tuple[list[tuple[str, str, str, float, Any]], int]:
+        """The steps stored after database row ``row`` in the order stored, each ``(phase,
+        kind, key, saved, data)`` (``saved``: the store clock's time), and the last row read
+        (``row`` when there is none): a follower (the bluesky documents of a run,
+        :mod:`bsdf_instrument.facility.documents`) reads each step once, as
+        :meth:`points_after` reads points."""
+        if self.schema_version < _TABLE_SINCE["steps"]:
+            return [], int(row)
+        q = "SELECT id, phase, kind, key, saved, data FROM steps WHERE id > ? ORDER BY id"
+        with self._lock:
+            rows = self._conn.execute(q, (int(row),)).fetchall()
+        return ([(str(p), str(k), str(key), float(t), loads(d)) for _, p, k, key, t, d in rows],
+                int(rows[-1][0]) if rows else int(row))
+
     # --- points ----------------------------------------------------------------------------
     def add_point(self, point: PointRecord) -> bool:
         """Store one point in its own transaction (``BEGIN IMMEDIATE … COMMIT``, fsynced with

@@ -483,7 +483,9 @@ def _execute(prepared: PreparedRun, console: IO[str] | None, console_level: int)
                                "the file is intact and holds the last point the log records")
         store.record_event("run_resumed" if prepared.resumed else "run_started",
                            seed=prepared.metadata.get("seed"))
+        seq.context.observe("run_resumed" if prepared.resumed else "run_started")
         state = seq.run()
+        seq.context.observe("run_ended", state=state)  # before the store closes: live sinks
         summary = dict(seq.context.summary)
         summary["state"] = state
         if seq.error is not None:

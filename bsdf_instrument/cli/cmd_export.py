@@ -1,6 +1,8 @@
 """``bsdf-bench export``: a run's points as CSV, a Zemax tabular ``.bsdf``, ABg fits or LBNL
-BSDF XML; each says on stderr (and in ``<file>.meta.json``) which share of its nodes and TIS is
-measured, interpolated or extrapolated, and ``--max-extrapolated`` refuses beyond a share."""
+BSDF XML, or the whole run as bluesky documents (JSON lines, or into a Tiled server: the
+bluesky extra, docs/facility.md); each file export says on stderr (and in
+``<file>.meta.json``) which share of its nodes and TIS is measured, interpolated or
+extrapolated, and ``--max-extrapolated`` refuses beyond a share."""
 
 from __future__ import annotations
 
@@ -18,8 +20,11 @@ from bsdf_instrument.cli.paths import user_path
 NAME = "export"
 HELP = ("export a run's measured points as CSV, Zemax .bsdf, ABg fits or LBNL XML (several "
         "runs of a sample: merged)")
-FORMATS = ("csv", "zemax", "abg", "lbnl-xml")
-SUFFIX = {"csv": "csv", "zemax": "bsdf", "abg": "abg.json", "lbnl-xml": "xml"}
+FORMATS = ("csv", "zemax", "abg", "lbnl-xml", "bluesky-jsonl", "tiled")
+SUFFIX = {"csv": "csv", "zemax": "bsdf", "abg": "abg.json", "lbnl-xml": "xml",
+          "bluesky-jsonl": "jsonl"}
+#: formats holding the whole run (every phase, start to stop), not one acquire phase's points
+RUN_FORMATS = ("bluesky-jsonl", "tiled")
 
 
 def _share(text: str) -> float:
@@ -42,10 +47,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="csv: one row per point (docs/files.md, CSV); zemax: a Zemax tabular "
                         ".bsdf on the specular grid; abg: ABg fits per incidence (JSON and "
                         "the tools' files); lbnl-xml: LBNL BSDF XML tensor tree (needs the "
-                        "optics extra, pyradiance) (docs/exports.md) (default: %(default)s)")
+                        "optics extra, pyradiance) (docs/exports.md); bluesky-jsonl: the "
+                        "whole run as event-model documents, one [name, doc] per line; tiled: "
+                        "those documents written to the Tiled server --output URI (key in "
+                        "TILED_API_KEY) (both: the bluesky extra, docs/facility.md) "
+                        "(default: %(default)s)")
     p.add_argument("--output", metavar="FILE", default=None, type=user_path,
                    help="file to write (default: RUN_DIR/exports/<phase>.csv|.bsdf|"
-                        ".abg.json|.xml)")
+                        ".abg.json|.xml, RUN_DIR/exports/bluesky.jsonl); --format tiled: the "
+                        "server's URI")
     p.add_argument("--fill", choices=("zero", "nearest"), default="zero",
                    help="what a zemax grid node outside the measured directions gets: zero "
                         "(no scatter claimed there) or the nearest measured direction's value "
@@ -90,6 +100,8 @@ def run(args: argparse.Namespace) -> int:
     if len(args.run_dir) > 1:
         return _run_merged(args)
     run_dir = args.run_dir[0]
+    if args.format in RUN_FORMATS:
+        return _run_documents(args)
     store = RunStore.open(Path(run_dir), read_only=True)
     try:
         phases = acquire_phases(store)
@@ -112,6 +124,55 @@ def run(args: argparse.Namespace) -> int:
     finally:
         store.close()
     _say(written)
+    return 0
+
+
+def _run_documents(args: argparse.Namespace) -> int:
+    """``bluesky-jsonl`` / ``tiled``: the run's event-model documents (every phase), validated
+    against event-model's schemas, into a file or a Tiled server."""
+    import sys
+    from pathlib import Path
+
+    from bsdf_instrument.facility import documents as bdocs
+    from bsdf_instrument.store import RunStore
+    from drivers.errors import ConfigurationError
+
+    run_dir = args.run_dir[0]
+    if args.format == "tiled" and not args.output:
+        raise ConfigurationError("--format tiled writes to a Tiled server: give its URI",
+                                 field="--output", hint="e.g. --output http://tiled.lab:8000 "
+                                 "(the API key in TILED_API_KEY)")
+    with RunStore.open(Path(run_dir), read_only=True) as store:
+        docs = bdocs.run_documents(store)
+        bdocs.validate(docs)
+        if args.format == "tiled":
+            from bsdf_instrument.facility.publish import open_sink
+
+            sink = open_sink(f"tiled:{args.output}")
+            sink.batch_size = 10_000  # type: ignore[attr-defined]  # a past run: batched
+            for name, doc in docs:
+                sink(name, doc)
+            sink.flush()  # type: ignore[attr-defined]
+            print(f"{args.output} {docs[0][1]['uid']}")
+        else:
+            from bsdf_instrument import exports
+
+            try:
+                written = exports.write_with_metadata(
+                    *exports.output_path(store, args.output, "bluesky.jsonl"),
+                    bdocs.to_jsonl(docs).encode("utf-8"), "bluesky-jsonl",
+                    exports.csv_provenance(len(store.points(None))), None,
+                    {"run": store.run_id, "start_uid": docs[0][1]["uid"]})
+            except OSError as exc:
+                raise cannot_write("the export", exc, args.output, "--output FILE") from None
+            print(written.path)
+            print(f"metadata: {written.metadata}", file=sys.stderr)
+    counts: dict[str, int] = {}
+    for name, _ in docs:
+        counts[name] = counts.get(name, 0) + 1
+    print("documents: " + ", ".join(f"{n} {k}" for k, n in counts.items())
+          + ("" if docs[-1][0] == "stop" else
+             f" (no stop: the run is {store.status}; resume it, then export)"), file=sys.stderr)
     return 0
 
 

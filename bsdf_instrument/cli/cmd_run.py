@@ -32,6 +32,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="connect nothing: compute every pose and stage angle of the sequence and "
                         "check them against the bench's limits (exit 1 on a violation)")
     p.add_argument("--json", action="store_true", help="with --dry-run: the report as JSON")
+    p.add_argument("--publish", metavar="SPEC", action="append", default=[],
+                   help="send the run's bluesky (event-model) documents as points are stored: "
+                        "jsonl (RUN_DIR/documents.jsonl), jsonl:PATH or tiled:URI (key in "
+                        "TILED_API_KEY); repeatable; needs the bluesky extra "
+                        "(docs/facility.md)")
 
 
 #: exit status of a run left paused for an operator (resume it with `bsdf-bench resume`)
@@ -73,9 +78,23 @@ def run(args: argparse.Namespace) -> int:
                                  "and stores everything in the run folder)", field="--json",
                                  hint="add --dry-run for the JSON preflight report")
     stream = None if args.quiet else sys.stderr
+    sinks: list[object] = []
+    if args.publish:  # refused (bad spec, no extra, no server) before the run folder exists
+        from bsdf_instrument.facility.publish import open_sinks
+
+        sinks = list(open_sinks(args.publish))
     prepared = prepare_new(args.sequence, args.bench, args.out, args.seed,
                            time_scale=args.time_scale, progress_stream=stream)
-    with interrupt_aborts(prepared.sequencer):
-        outcome = execute(prepared, console=stream, verbose=args.verbose)
+    publisher = None
+    if sinks:
+        from bsdf_instrument.facility.publish import attach
+
+        publisher = attach(prepared, sinks)  # type: ignore[arg-type]
+    try:
+        with interrupt_aborts(prepared.sequencer):
+            outcome = execute(prepared, console=stream, verbose=args.verbose)
+    finally:
+        if publisher is not None:
+            publisher.close()
     print(format_summary(outcome))
     return EXIT_PAUSED if outcome.state == "paused" else exit_code(outcome)

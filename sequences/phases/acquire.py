@@ -633,6 +633,7 @@ def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
                 continue
             ctx.log.debug("point_stored", bsdf=float(value), bsdf_std=float(std),
                           true_bsdf=true, beta_deg=math.degrees(beta), readings=n)
+            ctx.observe("point_stored", phase=phase.key, field_index=i)  # live sinks (publish)
         ctx.summary["points"][phase.key] += 1
         bar.advance()
 

@@ -13,7 +13,10 @@ knows reaches a run through two hooks the bench's objects attach when the contex
   just did with :meth:`RunContext.observe` (``"s3_measured"`` after a tracker measurement of S3,
   ``"point_measured"`` after a radiometer reading) and stores what comes back beside its own
   measurement (the twin's ground truth: the true S3 placement, the true BSDF). On a real bench
-  there is no observer and nothing is added.
+  there is no observer and nothing is added. Once a point or a step is committed the phases
+  report ``"point_stored"`` / ``"step_stored"``, and the runner ``"run_started"`` (or
+  ``"run_resumed"``) and ``"run_ended"`` (the store still open): what ``run --publish``
+  follows to emit the run's documents (:mod:`bsdf_instrument.facility.publish`).
 * ``time_model``: ``(samples, nplc) -> BenchTimeModel``, the bench's time model for readings of
   that kind (the twin's own on the twin); without it the phases use the default model with the
   bench's arm (:func:`sequences.phases.bench_facts.time_model`).

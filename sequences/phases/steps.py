@@ -30,6 +30,7 @@ def store(ctx: RunContext, phase: PhaseRef, kind: str, key: str, data: Mapping[s
     keeps its first measurement and is logged ``step_already_stored``."""
     if ctx.store.add_step(phase.key, kind, key, dict(data)):
         ctx.log.debug("step_stored", kind=kind, key=key)
+        ctx.observe("step_stored", phase=phase.key, kind=kind, key=key)  # live sinks (publish)
     else:
         ctx.log.warning("step_already_stored", kind=kind, key=key)
 
