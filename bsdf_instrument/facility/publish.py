@@ -62,7 +62,8 @@ def parse_spec(spec: str) -> tuple[str, str]:
     """(scheme, target) of one ``--publish`` value, refused with a one-line error."""
     scheme, _, target = spec.partition(":")
     if scheme not in SCHEMES or (scheme == "tiled" and not target):
-        raise ConfigurationError("unknown --publish target", field="--publish", value=spec,
+        raise ConfigurationError(f"unknown --publish target {spec!r}", field="--publish",
+                                 value=spec,
                                  hint="jsonl, jsonl:PATH or tiled:URI (e.g. tiled:http://"
                                       "tiled.lab:8000, key in TILED_API_KEY)")
     try:
