@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -10,12 +11,37 @@ pytest.importorskip("event_model", reason="the bluesky extra is not installed (e
                                           "pip install '.[bluesky]'")
 
 
+class Arrivals:
+    """A sink noting, for each document, how many points the store held when it arrived."""
+
+    def __init__(self) -> None:
+        self.store: Any = None
+        self.seen: list[tuple[str, dict[str, Any], int]] = []
+
+    def __call__(self, name: str, doc: dict[str, Any]) -> None:
+        self.seen.append((name, doc, len(self.store.points("acquire"))))
+
+
 @pytest.fixture(scope="session")
-def twin_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The demo on the twin, its documents published live to RUN_DIR/documents.jsonl."""
-    from bsdf_instrument.cli.main import main
+def live(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Arrivals]:
+    """The demo on the twin as ``run --publish jsonl`` makes it (RUN_DIR/documents.jsonl),
+    with an :class:`Arrivals` sink beside the file."""
+    from bsdf_instrument.facility.publish import attach, open_sinks
+    from sequences.runner import execute, prepare_new
 
     run = tmp_path_factory.mktemp("facility") / "run"
-    assert main(["run", "demo", "--out", str(run), "--seed", "3", "--quiet",
-                 "--publish", "jsonl"]) == 0
-    return run
+    arrivals = Arrivals()
+    sinks = open_sinks(["jsonl"])
+    prepared = prepare_new("demo", None, run, 3)
+    arrivals.store = prepared.store
+    pub = attach(prepared, [*sinks, arrivals])
+    try:
+        assert execute(prepared, console=None).state == "finished"
+    finally:
+        pub.close()
+    return run, arrivals
+
+
+@pytest.fixture(scope="session")
+def twin_run(live: tuple[Path, Arrivals]) -> Path:
+    return live[0]

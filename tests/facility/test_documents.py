@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 from pathlib import Path
+from typing import Any
 
 import jsonschema
 import pytest
@@ -161,3 +162,24 @@ def test_bluesky_csv_agree_on_every_point(twin_run: Path, tmp_path: Path) -> Non
           if n == "event" and d["descriptor"] == acquire}
     assert {int(r["field_index"]): float(r["bsdf_sr-1"]) for r in rows} == {
         i: d["bsdf"] for i, d in ev.items()}
+
+
+def test_each_point_is_published_as_it_is_stored(live: tuple[Path, Any]) -> None:
+    """The live sink is fed by the run's point_stored observations, not at the end: the
+    acquire stream's n-th event arrives when the store holds n points."""
+    _, arrivals = live
+    acquire = next(d["uid"] for n, d, _ in arrivals.seen
+                   if n == "descriptor" and d["name"] == "acquire")
+    events = [(d["seq_num"], held) for n, d, held in arrivals.seen
+              if n == "event" and d["descriptor"] == acquire]
+    assert len(events) > 1 and all(seq == held for seq, held in events)
+    assert arrivals.seen[0][0] == "start" and arrivals.seen[-1][0] == "stop"
+
+
+def test_run_publish_from_the_command_line(tmp_path: Path) -> None:
+    out = tmp_path / "docs.jsonl"
+    assert main(["run", "calibrate-only", "--out", str(tmp_path / "r"), "--seed", "1",
+                 "--quiet", "--publish", f"jsonl:{out}"]) == 0
+    docs = list(bdocs.read_jsonl(out))
+    assert bdocs.validate(docs) == len(docs) and docs[-1][1]["exit_status"] == "success"
+    assert {d["name"] for n, d in docs if n == "descriptor"} >= {"calibrate_verify"}

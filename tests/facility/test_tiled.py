@@ -83,11 +83,10 @@ def test_a_twin_run_validated_ingested_and_read_back_equals_export_csv(
     acquire = run["acquire"]
     dk = acquire.metadata["data_keys"]
     assert dk["bsdf"]["units"] == "1/sr" and dk["theta_s"]["units"] == "rad"
-    table = acquire.base["internal"].read()
-    assert {int(i): float(v) for i, v in zip(table["field_index"], table["bsdf"],
-                                             strict=True)} == csv_bsdf
-    np.testing.assert_array_equal(np.asarray(acquire["bsdf"].read()), table["bsdf"])
-    assert np.stack(list(table["joints"])).shape == (len(csv_bsdf), 6)
+    bsdf = np.asarray(acquire["bsdf"].read())
+    fields = np.asarray(acquire["field_index"].read())
+    assert {int(i): float(v) for i, v in zip(fields, bsdf, strict=True)} == csv_bsdf
+    assert np.asarray(acquire["joints"].read()).shape == (len(csv_bsdf), 6)
     assert len(run["characterise_smr"]["key"].read()) == n_smr
 
 
