@@ -108,3 +108,26 @@ def test_the_live_sink_makes_each_point_readable_as_it_is_stored(twin_run: Path,
     sink("stop", docs[-1][1])
     assert list(node[uid]["acquire"]["bsdf"].read()) == [e["data"]["bsdf"] for e in events[:2]]
     assert node[uid].metadata["stop"] == docs[-1][1]
+
+
+def test_export_format_tiled_sends_a_past_run(twin_run: Path, tiled_client: Any,
+                                              monkeypatch: pytest.MonkeyPatch,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    """``export RUN --format tiled --output URI``: the URI goes to Tiled's client (here the
+    in-process server's node), the run lands under it; without --output it is refused."""
+    node = tiled_client.create_container("cli")
+    asked: list[str] = []
+
+    def from_uri(uri: str, *, batch_size: int = 1) -> TiledSink:
+        asked.append(uri)
+        return TiledSink(node, batch_size=batch_size)
+
+    monkeypatch.setattr(TiledSink, "from_uri", staticmethod(from_uri))
+    assert main(["export", str(twin_run), "--format", "tiled", "--output",
+                 "http://tiled.lab:8000/api"]) == 0
+    uid = next(bdocs.read_jsonl(twin_run / "documents.jsonl"))[1]["uid"]
+    assert asked == ["http://tiled.lab:8000/api"]
+    assert capsys.readouterr().out.split() == ["http://tiled.lab:8000/api", uid]
+    assert node[uid].metadata["stop"]["exit_status"] == "success"
+    assert main(["export", str(twin_run), "--format", "tiled"]) == 2
+    assert "--output" in capsys.readouterr().err
