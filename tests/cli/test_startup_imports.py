@@ -42,6 +42,8 @@ def test_help_imports_no_numpy_or_scipy():
     rc, mods = _imported(["--help"])
     assert rc == 0
     assert not {"numpy", "scipy", "matplotlib"} & _top(mods)
+    # the bluesky extra (docs/facility.md) is imported by the commands that use it only
+    assert not {"event_model", "bluesky", "tiled", "ophyd_async"} & _top(mods)
 
 
 def test_dry_run_imports_no_scipy_or_matplotlib():

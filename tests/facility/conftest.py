@@ -1,4 +1,5 @@
-"""The bluesky extra's tests: skipped, saying why, where it is not installed."""
+"""The bluesky extra's tests: each module skips, saying why, where it is not installed
+(``pytest.importorskip`` at its top); nothing here imports the extra."""
 
 from __future__ import annotations
 
@@ -6,9 +7,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
-pytest.importorskip("event_model", reason="the bluesky extra is not installed (event-model): "
-                                          "pip install '.[bluesky]'")
 
 
 class Arrivals:

@@ -8,8 +8,12 @@ import json
 from pathlib import Path
 from typing import Any
 
-import jsonschema
 import pytest
+
+pytest.importorskip("event_model", reason="the bluesky extra is not installed (event-model): "
+                                          "pip install '.[bluesky]'")
+
+import jsonschema
 
 from bsdf_instrument.cli.main import main
 from bsdf_instrument.config import load_bench, load_sequence

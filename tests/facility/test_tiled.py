@@ -11,6 +11,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+pytest.importorskip("event_model", reason="the bluesky extra is not installed (event-model): "
+                                          "pip install '.[bluesky]'")
 pytest.importorskip("tiled.server", reason="the bluesky extra is not installed "
                                            "(tiled[server]): pip install '.[bluesky]'")
 
