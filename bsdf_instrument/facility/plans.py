@@ -122,14 +122,14 @@ def bsdf_field_stub(devices: BenchDevices, field_deg: Sequence[float], source: A
     :class:`~sequences.phases.acquire.ProfileSlope` shared by the fields of a series (the
     angle term of u(BSDF) then follows the measured profile as in a run; a fresh one per field
     by default, eq. 5)."""
-    from bsdf_instrument.bsdf import bsdf_uncertainty
-    from bsdf_instrument.error_model import angle_error, lambertian_relative_error
+    from bsdf_instrument.error_model import angle_error
     from bsdf_instrument.planning import plan_fields
     from sequences.phases.acquire import (
         ProfileSlope,
         angle_error_rad,
         model_control_rad,
         neighbour_error_rad,
+        point_from_reading,
     )
 
     robot, stage, radiometer = _require(devices, "robot", "stage", "radiometer")
@@ -154,7 +154,6 @@ def bsdf_field_stub(devices: BenchDevices, field_deg: Sequence[float], source: A
         control = float(np.hypot(control0, extra[0]))
     th_i, ph_i, th_s, ph_s = (float(v) for v in fields[0])
     d_angle = float(angle_error(control, charac))
-    rel_angle = float(lambertian_relative_error(th_i, th_s, d_angle, d_angle))
 
     rotation, translation = plan.pose(0)
     beta = float(plan.beta[0])
@@ -164,15 +163,13 @@ def bsdf_field_stub(devices: BenchDevices, field_deg: Sequence[float], source: A
     got = yield from bps.trigger_and_read([radiometer, stage, robot], name="primary")
     mean, sem = _value(got, radiometer.current), _value(got, radiometer.current_sem)
 
-    ref = source.ref
-    s_scat = mean - ref["s_dark"]
-    s_scat_std = math.hypot(sem, ref["s_dark_std"])
-    s_src, s_src_std = source.s_src()
-    omega = float(ctx.bench.optics.omega_det_sr)
-    value, std = bsdf_uncertainty(s_scat, s_scat_std, s_src, s_src_std, omega, th_i, 0.0)
     slopes = ProfileSlope() if slopes is None else slopes
-    rel = slopes.relative_error([th_i, ph_i, th_s, ph_s], float(value), d_angle, rel_angle)
-    std = math.hypot(float(std), abs(float(value)) * rel)
+    pt = point_from_reading(mean, sem, source, (th_i, ph_i, th_s, ph_s), slopes,
+                            ctx.bench.optics, d_angle)
+    ref = source.ref
+    value, std = pt.budget.bsdf, pt.budget.u_c
+    s_scat, s_scat_std, s_src = pt.s_scat, pt.s_scat_std, pt.s_src
+    s_src_std = float(np.hypot(*source.s_src_terms()[1:]))
     s0_sigma = float(char.s0_orientation_sigma_rad)
     true = ctx.observe("point_measured", field_index=0).get("true_bsdf")
     result = FieldResult((th_i, ph_i, th_s, ph_s), beta, float(value), float(std),

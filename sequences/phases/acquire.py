@@ -44,6 +44,8 @@ import dataclasses
 import hashlib
 import math
 import time
+from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -469,7 +471,6 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
     if optics is None:
         raise ConfigurationError("acquire needs the bench optics (Ω_det)", field="optics",
                                  file=str(ctx.bench.path))
-    omega = float(optics.omega_det_sr)
     control0, charac, _ = angle_error_rad(ctx, table)
     modelled = table is not None and table.metadata.get("method") == "model"
     extra, rate = (np.zeros(len(fields)), 0.0) if modelled else neighbour_error_rad(
@@ -549,7 +550,7 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
     bar.set_forecast(forecast, ctx.clock.monotonic,
                      "twin time" if twin is not None else "bench time")
     try:
-        _acquire_points(ctx, phase, plan, visit, source, samples, omega, angles, betas,
+        _acquire_points(ctx, phase, plan, visit, source, samples, angles, betas,
                         controls, rel_angles, d_angles, bar, loop=loop, sigma_t=control0,
                         charac=charac)
     finally:
@@ -564,7 +565,7 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
 
 
 def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np.ndarray,
-                    source: SourceReference, samples: int, omega: float, angles: list[Any],
+                    source: SourceReference, samples: int, angles: list[Any],
                     betas: list[float], controls: list[float], rel_angles: list[float],
                     d_angles: list[float], bar: Any, *,
                     loop: closed_loop.LoopSettings | None = None, sigma_t: float = 0.0,
@@ -580,8 +581,6 @@ def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
 
     slopes = ProfileSlope()
     optics = ctx.bench.optics
-    u_omega_rel = float(getattr(optics, "omega_det_u_rel", 0.0))
-    u_linearity_rel = float(getattr(optics, "detector_linearity_u_rel", 0.0))
 
     char = ctx.characterisation
     s0_sigma = 0.0 if char is None else float(char.s0_orientation_sigma_rad)
@@ -621,16 +620,8 @@ def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
             if beta is None:
                 beta = move_stage(ctx, betas[i], planned=k)
             mean, sem, n, t = _read(ctx, samples)
-            s_scat = mean - ref["s_dark"]
-            s_scat_std = math.hypot(sem, ref["s_dark_std"])
-            s_src, u_src, u_drift = source.s_src_terms()
-            sens, angle_model = slopes.sensitivity(angles[i], s_scat / s_src)
-            budget = point_budget(
-                s_meas=mean, u_meas=sem, s_dark=ref["s_dark"], u_dark=ref["s_dark_std"],
-                s_src=s_src, s_src_reference=ref["s_src"], u_src_reference=u_src,
-                u_src_drift=u_drift, omega_det=omega, u_omega_rel=u_omega_rel, theta_i=th_i,
-                u_linearity_rel=u_linearity_rel, u_angle=d_angles[i],
-                angle_sensitivity_rel=sens, angle_model=angle_model)
+            pt = point_from_reading(mean, sem, source, angles[i], slopes, optics, d_angles[i])
+            budget, s_scat, s_scat_std, s_src = pt.budget, pt.s_scat, pt.s_scat_std, pt.s_src
             value, std = budget.bsdf, budget.u_c
             true = ctx.observe("point_measured", field_index=i).get("true_bsdf")
             rec = PointRecord(
@@ -650,8 +641,41 @@ def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
                 continue
             ctx.log.debug("point_stored", bsdf=float(value), bsdf_std=float(std),
                           true_bsdf=true, beta_deg=math.degrees(beta), readings=n)
+            ctx.observe("point_stored", phase=phase.key, field_index=i)  # live sinks (publish)
         ctx.summary["points"][phase.key] += 1
         bar.advance()
+
+
+@dataclass(frozen=True)
+class PointValue:
+    """A point's BSDF budget and the signals it came from (A): S_scat = S_meas − S_dark with
+    its 1σ, and S_src at the point's time."""
+
+    budget: Any
+    s_scat: float
+    s_scat_std: float
+    s_src: float
+
+
+def point_from_reading(mean: float, sem: float, source: SourceReference, field: Sequence[float],
+                       slopes: ProfileSlope, optics: Any, u_angle: float) -> PointValue:
+    """Eq. 1 and its budget (:func:`bsdf_instrument.uncertainty.point_budget`) for a reading
+    ``mean`` ± ``sem`` (A) at ``field`` (θi, φi, θs, φs rad) against the current source
+    reference, the profile slope found so far and the field's angle error ``u_angle`` (rad).
+    The one computation of a point: the acquire phase and the facility's BSDF plan call it."""
+    ref = source.ref
+    s_scat = mean - ref["s_dark"]
+    s_scat_std = math.hypot(sem, ref["s_dark_std"])
+    s_src, u_src, u_drift = source.s_src_terms()
+    sens, angle_model = slopes.sensitivity(list(field), s_scat / s_src)
+    budget = point_budget(
+        s_meas=mean, u_meas=sem, s_dark=ref["s_dark"], u_dark=ref["s_dark_std"],
+        s_src=s_src, s_src_reference=ref["s_src"], u_src_reference=u_src,
+        u_src_drift=u_drift, omega_det=float(optics.omega_det_sr),
+        u_omega_rel=float(getattr(optics, "omega_det_u_rel", 0.0)), theta_i=float(field[0]),
+        u_linearity_rel=float(getattr(optics, "detector_linearity_u_rel", 0.0)),
+        u_angle=u_angle, angle_sensitivity_rel=sens, angle_model=angle_model)
+    return PointValue(budget, float(s_scat), float(s_scat_std), float(s_src))
 
 
 #: the widest θs step (rad) over which a measured neighbour still gives the local slope

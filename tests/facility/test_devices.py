@@ -16,10 +16,11 @@ import bluesky.plan_stubs as bps  # noqa: E402
 import bluesky.plans as bp  # noqa: E402
 from bluesky.run_engine import call_in_bluesky_event_loop  # noqa: E402
 from bluesky.utils import FailedStatus  # noqa: E402
-from facility_helpers import connected, documents  # noqa: E402
 
 from bsdf_instrument.facility.devices import BenchSession, FlangeTarget  # noqa: E402
 from drivers.errors import LimitViolation  # noqa: E402
+
+from .facility_helpers import connected, documents  # noqa: E402
 
 SEED = 11
 

@@ -11,11 +11,11 @@ EXTRA = "the bluesky extra is not installed (pip install '.[bluesky]')"
 pytest.importorskip("bluesky", reason=EXTRA)
 pytest.importorskip("ophyd_async", reason=EXTRA)
 
-from facility_helpers import connected, documents  # noqa: E402
-
 from bsdf_instrument.facility.devices import BenchSession  # noqa: E402
 from bsdf_instrument.facility.plans import bsdf_field_plan  # noqa: E402
 from bsdf_instrument.store import RunStore  # noqa: E402
+
+from .facility_helpers import connected, documents  # noqa: E402
 
 SEQUENCE = Path(__file__).with_name("field-run.yaml")
 
