@@ -25,11 +25,15 @@ the tour optimises the time the arm really takes):
    proposed by each group's nearest neighbours (robot times tabled once for
    :data:`TABLE_NEIGHBOURS` of them), evaluated all at once per round and applied in
    independent sets; after the first round only the groups whose tour neighbours changed
-   propose moves (don't-look bits). Every size gets it: the work per round is O(G·k);
-4. keep the file order instead if the time model says it is not slower (so the result is never
+   propose moves (don't-look bits). Every size gets it: the work per round is O(G·k). The
+   path's start and end are free (the first point is taken as reached);
+4. iterate: batches of double-bridge kicks, one per window of positions, re-optimised inside
+   the windows and kept window by window only where not longer (:func:`_kicked_search`); the
+   budget shrinks with the group count so the work stays linear (:func:`_kick_budget`);
+5. keep the file order instead if the time model says it is not slower (so the result is never
    worse than the file).
 
-Deterministic: no randomness, ties broken by index. Pure computation, no I/O.
+Deterministic: seeded randomness (``seed``), ties broken by index. Pure computation, no I/O.
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from bsdf_instrument.neighbours import NeighbourIndex, neighbour_index
 from bsdf_instrument.planning import FieldPlan
@@ -48,7 +52,9 @@ from bsdf_instrument.timing import (
     arm_joints,
     joint_speeds,
     move_time,
+    point_time,
     robot_moves,
+    robot_path_times,
     robot_time_between,
     rotation_angle_between,
     sequence_time,
@@ -61,6 +67,9 @@ Idx = NDArray[np.int64]
 METHODS = ("motion", "file")
 #: neighbours per group whose robot times are tabled (the local search makes edges to these)
 TABLE_NEIGHBOURS = 40
+#: cost (s) added to a move the safety check refused (``order_fields(avoid=...)``): more than
+#: any tour of real moves saves, finite so that the local search's gains stay exact sums
+AVOID_PENALTY_S = 1.0e5
 
 
 def pose_groups(plan: FieldPlan, model: BenchTimeModel = DEFAULT_TIME_MODEL) -> Idx:
@@ -145,6 +154,24 @@ class _Groups:
         #: the groups' joints (one IK per group) when the model times moves in joint space
         self.q: Arr | None = arm_joints(model, self.R, self.t) if model.arm is not None else None
         self.q_embedded: Arr | None = None
+        #: moves between groups to avoid (keys a·G + b, both ways, sorted): see ``avoid``
+        self.avoid = np.zeros(0, dtype=np.int64)
+
+    def avoid_moves(self, gid: Idx, pairs: Idx) -> None:
+        """Avoid the moves between the groups of field pairs ``pairs (M, 2)`` (both ways: the
+        local search's reversals take a transition's cost as symmetric); pairs inside one group
+        (stage-only moves) are not avoidable and are left."""
+        a, b = gid[pairs[:, 0]], gid[pairs[:, 1]]
+        a, b = a[a != b], b[a != b]
+        g = len(self)
+        self.avoid = np.unique(np.concatenate([self.avoid, a * g + b, b * g + a]))
+
+    def penalty(self, a: Idx | int, b: Idx | int) -> Arr:
+        """:data:`AVOID_PENALTY_S` where the move a → b is to be avoided, else 0."""
+        a, b = np.asarray(a, np.int64), np.asarray(b, np.int64)
+        if not self.avoid.size:
+            return np.zeros(np.broadcast(a, b).shape)
+        return np.where(np.isin(a * len(self) + b, self.avoid), AVOID_PENALTY_S, 0.0)
 
     def joints(self, idx: Idx | int) -> Arr | None:
         return None if self.q is None else self.q[idx]
@@ -213,13 +240,15 @@ class _Neighbours:
                                       groups.R[nbr], groups.t[nbr],
                                       None if q is None else q[:, None],
                                       None if q is None else q[nbr])
+        robot = robot + groups.penalty(np.arange(g)[:, None], nbr)
         return cls(tree, nbr, robot, np.array(tracker, float))
 
 
 def _nearest_neighbour_tour(
-    groups: _Groups, model: BenchTimeModel, start: int, k: int, nb: _Neighbours
+    groups: _Groups, model: BenchTimeModel, start: int | _Start, k: int, nb: _Neighbours
 ) -> tuple[Idx, NDArray[np.bool_]]:
-    """Greedy tour from ``start``: each step goes to the unvisited group (and sweep direction)
+    """Greedy tour from ``start`` (a group, swept up; or a start pose: the group and sweep
+    cheapest from it): each step goes to the unvisited group (and sweep direction)
     with the smallest transition cost among the ``k`` KD-tree neighbours of the current group
     (robot parts precomputed for all groups at once); when they are all visited, among more
     neighbours of the current (pose, β), and finally among all unvisited groups."""
@@ -228,7 +257,13 @@ def _nearest_neighbour_tour(
     visited = np.zeros(g, dtype=bool)
     tour = np.empty(g, dtype=np.int64)
     forward = np.ones(g, dtype=bool)
-    cur, beta = start, float(groups.hi[start])
+    if isinstance(start, _Start):
+        cost, fw = _enter(model, start.robot, start.tracker, start.beta, groups.lo, groups.hi)
+        cur = int(np.flatnonzero(cost == cost.min())[0])
+        forward[0] = bool(fw[cur])
+    else:
+        cur = start
+    beta = float(groups.hi[cur] if forward[0] else groups.lo[cur])
     visited[cur] = True
     tour[0] = cur
     for step in range(1, g):
@@ -243,9 +278,7 @@ def _nearest_neighbour_tour(
                 cand = ii[~visited[ii]]
             if cand.size == 0:
                 cand = np.flatnonzero(~visited)
-            robot, tracker = _robot_costs(model, groups.R[cur], groups.t[cur], groups.R[cand],
-                                          groups.t[cand], groups.joints(cur),
-                                          groups.joints(cand))
+            robot, tracker = _pair_costs(groups, model, np.full(cand.size, cur), cand)
         cost, fw = _enter(model, robot, tracker, beta, groups.lo[cand], groups.hi[cand])
         best = np.flatnonzero(cost == cost.min())
         pick = best[np.argmin(cand[best])]
@@ -268,8 +301,87 @@ def _embedding_point(groups: _Groups, model: BenchTimeModel, g: int, beta: float
 def _pair_costs(groups: _Groups, model: BenchTimeModel, a: Idx, b: Idx) -> tuple[Arr, Arr]:
     """(robot move time, tracker time) between groups ``a`` and ``b`` (element-wise)."""
     q = groups.q
-    return _robot_costs(model, groups.R[a], groups.t[a], groups.R[b], groups.t[b],
-                        None if q is None else q[a], None if q is None else q[b])
+    robot, tracker = _robot_costs(model, groups.R[a], groups.t[a], groups.R[b], groups.t[b],
+                                  None if q is None else q[a], None if q is None else q[b])
+    return robot + groups.penalty(a, b), tracker
+
+
+@dataclass(frozen=True, eq=False)
+class _Start:
+    """Where the path starts (the pose the phase moves from, and β): the robot and tracker
+    time from it to every group (G,), the avoided first moves' penalty included."""
+
+    beta: float
+    robot: Arr
+    tracker: Arr
+
+    @classmethod
+    def of(cls, groups: _Groups, model: BenchTimeModel, R: Arr, t: Arr, beta: float,
+           avoid: Idx) -> _Start:
+        R, t = np.asarray(R, float), np.asarray(t, float)
+        q = None if groups.q is None else arm_joints(model, R, t)
+        robot, tracker = _robot_costs(model, R[None], t[None], groups.R, groups.t,
+                                      None if q is None else q[None], groups.q)
+        robot = robot.copy()
+        robot[avoid] += AVOID_PENALTY_S
+        return cls(float(beta), robot, np.array(np.broadcast_to(tracker, robot.shape), float))
+
+    def cost(self, b: Idx, beta_b: Arr, model: BenchTimeModel) -> Arr:
+        """Executed cost (s) of the first move, into group b at ``beta_b``."""
+        return (move_time(self.robot[b], stage_move_time(self.beta, beta_b, model), model)
+                + self.tracker[b])
+
+
+_HASH_MUL = np.uint64(0x9E3779B97F4A7C15)  # Fibonacci hashing
+
+
+class _KeyIndex:
+    """Where each of a set of distinct, sorted, non-negative int64 keys is (open addressing,
+    linear probing, load ≤ 1/2): a lookup costs one or two gathers, where a binary search over
+    the keys costs ~20 dependent ones (the local search's hot path); a key not settled in two
+    probes is binary-searched."""
+
+    def __init__(self, keys: Idx) -> None:
+        self.keys = keys
+        self.bits = max(4, int(np.ceil(np.log2(2 * max(keys.size, 1)))))
+        self.mask = (1 << self.bits) - 1
+        self.slots = np.full(1 << self.bits, -1, dtype=np.int64)  # index into keys, -1 empty
+        pending = np.arange(keys.size, dtype=np.int64)
+        h = self._hash(keys)
+        while pending.size:
+            hp = h[pending]
+            free = self.slots[hp] == -1
+            slot, first = np.unique(hp[free], return_index=True)
+            self.slots[slot] = pending[free][first]
+            placed = np.zeros(keys.size, dtype=bool)
+            placed[pending[free][first]] = True
+            pending = pending[~placed[pending]]
+            h[pending] = (h[pending] + 1) & self.mask
+
+    def _hash(self, key: Idx) -> Idx:
+        with np.errstate(over="ignore"):
+            mixed = key.astype(np.uint64) * _HASH_MUL
+        return (mixed >> np.uint64(64 - self.bits)).astype(np.int64)
+
+    def find(self, key: Idx) -> Idx:
+        """Index of each key in ``keys`` (-1 where absent)."""
+        out = np.full(key.shape, -1, dtype=np.int64)
+        todo = np.arange(key.size, dtype=np.int64)
+        flat = key.reshape(-1)
+        h = self._hash(flat)
+        res = out.reshape(-1)
+        for _ in range(2):  # two probes settle nearly all; the few left: binary search
+            s = self.slots[h[todo]]
+            found = s >= 0
+            match = found.copy()
+            match[found] = self.keys[s[found]] == flat[todo[found]]
+            res[todo[match]] = s[match]
+            todo = todo[found & ~match]
+            h[todo] = (h[todo] + 1) & self.mask
+        if todo.size:
+            j = np.minimum(np.searchsorted(self.keys, flat[todo]), self.keys.size - 1)
+            res[todo] = np.where(self.keys[j] == flat[todo], j, -1)
+        return out
 
 
 class _Edges:
@@ -279,8 +391,10 @@ class _Edges:
     is not proposed: the local search makes edges to neighbours only)."""
 
     def __init__(self, groups: _Groups, model: BenchTimeModel, nbr: Idx, robot_nb: Arr,
-                 tracker_nb: Arr) -> None:
+                 tracker_nb: Arr, start: _Start | None = None) -> None:
         self.groups, self.model = groups, model
+        #: the fixed start of the path (None: the start is free)
+        self.start = start
         g = len(groups)
         self.g = g
         a = np.repeat(np.arange(g, dtype=np.int64), nbr.shape[1])
@@ -290,14 +404,15 @@ class _Edges:
         tracker = np.concatenate([np.broadcast_to(tracker_nb, robot_nb.shape).reshape(-1)] * 2)
         self.keys, first = np.unique(keys, return_index=True)
         self.robot_of, self.tracker_of = robot[first], tracker[first]
+        self.index = _KeyIndex(self.keys)
 
     def robot(self, a: Idx, b: Idx, exact: bool = False) -> tuple[Arr, Arr]:
         """Robot and tracker time a → b (element-wise); see the class for pairs not in the
         table."""
         a, b = np.asarray(a, np.int64), np.asarray(b, np.int64)
         key = a * self.g + b
-        j = np.minimum(np.searchsorted(self.keys, key), self.keys.size - 1)
-        hit = self.keys[j] == key
+        j = self.index.find(key)
+        hit = j >= 0
         robot = np.where(hit, self.robot_of[j], np.inf)
         tracker = np.where(hit, self.tracker_of[j], 0.0)
         if exact and not hit.all():
@@ -313,38 +428,62 @@ class _Edges:
         return move_time(robot, stage_move_time(beta_a, beta_b, self.model), self.model) + tracker
 
 
+def _path_edges(groups: _Groups, tour: Idx, forward: NDArray[np.bool_], edges: _Edges) -> Arr:
+    """E (G+1,): E[i] the executed cost of the move from position i to i+1; E[G-1] = 0 (the
+    free end), E[G] (read as E[-1]) the first move from the start, 0 when it is free."""
+    g = tour.size
+    b_in, b_out = groups.ends(tour, forward)
+    E = np.zeros(g + 1)
+    E[:g - 1] = edges.cost(tour[:-1], b_out[:-1], tour[1:], b_in[1:], exact=True)
+    if edges.start is not None:
+        E[g] = float(edges.start.cost(tour[:1], b_in[:1], edges.model)[0])
+    return E
+
+
+def _path_cost(groups: _Groups, tour: Idx, forward: NDArray[np.bool_], edges: _Edges) -> float:
+    """The path's cost (s): its moves, the first from the start included."""
+    return float(_path_edges(groups, tour, forward, edges).sum())
+
+
 def _local_search(
     groups: _Groups, model: BenchTimeModel, tour: Idx, forward: NDArray[np.bool_],
-    nbr: Idx, edges: _Edges, max_rounds: int,
+    nbr: Idx, edges: _Edges, max_rounds: int, *, cuts: Idx | None = None,
+    active: NDArray[np.bool_] | None = None,
 ) -> tuple[Idx, NDArray[np.bool_]]:
-    """2-opt and Or-opt on the open path of oriented groups (first group fixed), the moves
+    """2-opt and Or-opt on the open path of oriented groups (a free end; the start free or,
+    with ``edges.start``, the first move from it counted), the moves
     proposed by each group's neighbour list: a 2-opt reverses positions a+1..b (each group's
     sweep reversed too: exact, a group's inner transitions are symmetric) to make the edge
     from a group to one of its neighbours; an Or-opt moves a segment of 1–3 groups, as it is or
     reversed, next to a neighbour of its first or last group. Each round evaluates every such
     move at once (vectorised) and applies the improving ones whose gains are independent
     (:func:`_independent`), best first; from the second round on only groups whose tour
-    neighbours changed propose moves. It stops when no move improves or after
-    ``max_rounds``."""
+    neighbours changed propose moves (``active``: the groups that propose in the first round;
+    default all). It stops when no move improves or after ``max_rounds``. ``cuts``: window
+    boundaries (sorted positions, -1 and G included): only moves inside one window
+    [cuts[j], cuts[j+1]] are made, its end positions and the edges outside it unchanged."""
     tour, forward = tour.copy(), forward.copy()
     g = tour.size
     if g < 3:
         return tour, forward
     k = nbr.shape[1]
-    active = np.ones(g, dtype=bool)  # groups whose tour neighbours changed (all, at first)
+    if active is None:
+        active = np.ones(g, dtype=bool)  # groups whose tour neighbours changed (all, at first)
+    start = edges.start
     for _ in range(max_rounds):
         pos = np.empty(g, dtype=np.int64)
         pos[tour] = np.arange(g)
         b_in, b_out = groups.ends(tour, forward)
-        E = np.zeros(g + 1)  # E[i]: the move i → i+1 (0 past the end)
-        E[:g - 1] = edges.cost(tour[:-1], b_out[:-1], tour[1:], b_in[1:], exact=True)
+        E = _path_edges(groups, tour, forward, edges)  # E[g - 1] = 0, E[-1] = E[g]: the ends
         act = active[tour]  # per position
 
         def C(i: Idx, bi: Arr, j: Idx, bj: Arr) -> Arr:
-            """Cost from position i's group at β bi to position j's at bj; 0 where j == g."""
-            jj = np.minimum(j, g - 1)
-            c = edges.cost(tour[i], bi, tour[jj], bj)
-            return np.where(j >= g, 0.0, c)
+            """Cost from position i's group at β bi to position j's at bj; 0 where j is the
+            free end (g); where i is the start (-1), the first move (0 if the start is free)."""
+            jj = tour[np.minimum(j, g - 1)]
+            c = edges.cost(tour[np.maximum(i, 0)], bi, jj, bj)
+            first = 0.0 if start is None else start.cost(jj, bj, model)
+            return np.where(j >= g, 0.0, np.where(i < 0, first, c))
 
         moves: list[tuple[Arr, Idx, Idx, Idx, Idx]] = []  # gain, kind, x, y, z
         # 2-opt: the new edge (position i → candidate at p), reversal of (lo+1 .. hi)
@@ -354,41 +493,38 @@ def _local_search(
         # the new edge made at the successor side (lo, hi) or at the predecessor side
         lo = np.concatenate([np.minimum(i, p), np.minimum(i, p) - 1])
         hi = np.concatenate([np.maximum(i, p), np.maximum(i, p) - 1])
-        ok = (lo < hi) & (lo >= 0)
+        ok = (lo < hi) & (lo >= -1)
         lo, hi = lo[ok], hi[ok]
         gain = (E[lo] + E[hi] - C(lo, b_out[lo], hi, b_out[hi])
                 - C(lo + 1, b_in[lo + 1], hi + 1, b_in[np.minimum(hi + 1, g - 1)]))
         moves.append((gain, np.zeros_like(lo), lo, hi, np.zeros_like(lo)))
-        # Or-opt: segment s..e (s ≥ 1) inserted between q and q+1, kind 1 as is, 2 reversed
+        # Or-opt: segment s..e inserted between q and q+1 (q = -1: at the start), kind 1 as
+        # is, 2 reversed; every length, anchor and sense gathered, then evaluated at once
+        parts: list[tuple[Idx, Idx, Idx, NDArray[np.bool_]]] = []  # s, e, q, reversed
         for length in (1, 2, 3):
-            s_all = np.arange(1, g - length + 1)
+            s_all = np.arange(0, g - length + 1)
             e_all = s_all + length - 1
             for end_is_start in (True, False):
                 anchor = s_all if end_is_start else e_all
                 live = act[anchor]
-                c = pos[nbr[tour[anchor[live]]]]  # (S, k) candidate positions
-                s = np.repeat(s_all[live], k)
-                e = np.repeat(e_all[live], k)
-                cp = c.reshape(-1)
+                cp = pos[nbr[tour[anchor[live]]]].reshape(-1)  # candidate positions
+                s_l = np.repeat(s_all[live], k)
+                e_l = np.repeat(e_all[live], k)
                 for rev in (False, True):
                     # start anchor: as is after c / reversed before c; end anchor: as is
                     # before c / reversed after c
-                    after = end_is_start != rev
-                    q = cp if after else cp - 1
-                    valid = (q >= 0) & ((q < s - 1) | (q > e))
-                    sv, ev, qv = s[valid], e[valid], q[valid]
-                    nxt = np.minimum(ev + 1, g - 1)
-                    remove = (E[sv - 1] + E[ev]
-                              - C(sv - 1, b_out[sv - 1], ev + 1, b_in[nxt]))
-                    qn = np.minimum(qv + 1, g - 1)
-                    if rev:
-                        add = (C(qv, b_out[qv], ev, b_out[ev])
-                               + C(sv, b_in[sv], qv + 1, b_in[qn]))
-                    else:
-                        add = (C(qv, b_out[qv], sv, b_in[sv])
-                               + C(ev, b_out[ev], qv + 1, b_in[qn]))
-                    gain = remove - (add - E[qv])
-                    moves.append((gain, np.full(sv.size, 2 if rev else 1), sv, ev, qv))
+                    q_l = cp if end_is_start != rev else cp - 1
+                    parts.append((s_l, e_l, q_l, np.full(s_l.size, rev)))
+        sv, ev, qv, rv = (np.concatenate([pt[j] for pt in parts]) for j in range(4))
+        valid = (qv >= -1) & ((qv < sv - 1) | (qv > ev))
+        sv, ev, qv, rv = sv[valid], ev[valid], qv[valid], rv[valid]
+        nxt = np.minimum(ev + 1, g - 1)
+        remove = E[sv - 1] + E[ev] - C(sv - 1, b_out[sv - 1], ev + 1, b_in[nxt])
+        qn = np.minimum(qv + 1, g - 1)
+        head, tail = np.where(rv, ev, sv), np.where(rv, sv, ev)  # first and last after the move
+        add = (C(qv, b_out[qv], head, np.where(rv, b_out[ev], b_in[sv]))
+               + C(tail, np.where(rv, b_in[sv], b_out[ev]), qv + 1, b_in[qn]))
+        moves.append((remove - (add - E[qv]), np.where(rv, 2, 1), sv, ev, qv))
         gains = np.concatenate([m[0] for m in moves])
         kind = np.concatenate([m[1] for m in moves])
         xs = np.concatenate([m[2] for m in moves])
@@ -398,6 +534,9 @@ def _local_search(
         kd, x, y, z = kind[good], xs[good], ys[good], zs[good]
         lo = np.where(kd == 0, x, np.minimum(x - 1, z))
         hi = np.where(kd == 0, y + 1, np.maximum(y + 1, z + 1))
+        if cuts is not None:  # inside one window: [lo, hi] within [cuts[j], cuts[j+1]]
+            inside = hi <= cuts[np.searchsorted(cuts, lo, side="right")]
+            good, kd, x, y, z, lo, hi = (a[inside] for a in (good, kd, x, y, z, lo, hi))
         if good.size == 0:
             break
         rank = np.argsort(-gains[good], kind="stable")
@@ -409,6 +548,60 @@ def _local_search(
             _apply(tour, forward, int(kd[m]), int(x[m]), int(y[m]), int(z[m]))
         after = _adjacent(tour)
         active = np.any(np.sort(before, axis=1) != np.sort(after, axis=1), axis=1)
+    return tour, forward
+
+
+def _kicked_search(
+    groups: _Groups, model: BenchTimeModel, tour: Idx, forward: NDArray[np.bool_],
+    nbr: Idx, edges: _Edges, batches: int, window: int, max_rounds: int, seed: int,
+) -> tuple[Idx, NDArray[np.bool_]]:
+    """Iterated local search, many kicks at once: each batch cuts the path into windows of
+    ``window`` positions (a random offset per batch; a window's end positions stay), gives every
+    window a double-bridge kick (two adjacent random segments of its interior swapped: a move
+    2-opt and Or-opt cannot simply undo), re-optimises inside the windows from the groups the
+    kick touched (:func:`_local_search` with ``cuts``), and keeps each window's new order only
+    where its cost did not rise (windows are independent: the edges of one are not another's).
+    So the path never gets longer. Seeded: the same ``seed`` gives the same order."""
+    g = tour.size
+    if g < 8 or batches <= 0:
+        return tour, forward
+    rng = np.random.default_rng(seed)
+    w = max(8, min(window, g))
+    for _ in range(batches):
+        off = int(rng.integers(0, w))
+        inner = np.arange(off, g, w)
+        cuts = np.unique(np.concatenate([[-1], inner, [g]])).astype(np.int64)
+        E = _path_edges(groups, tour, forward, edges)
+        cum = np.concatenate([[0.0], np.cumsum(E[:g - 1])])
+        ends = np.clip(cuts, 0, g - 1)
+        first_window = cuts[:-1] < 0  # holds the first move from the start (E[g])
+        before = cum[ends[1:]] - cum[ends[:-1]] + np.where(first_window, E[g], 0.0)
+        new_t, new_f = tour.copy(), forward.copy()
+        touched = np.zeros(g, dtype=bool)
+        first, last = cuts[:-1] + 1, cuts[1:] - 1  # the interior of each window
+        for a0, a1 in zip(first.tolist(), last.tolist(), strict=True):
+            if a1 - a0 < 2:
+                continue
+            p1, p2, p3 = np.sort(rng.choice(np.arange(a0, a1 + 2), size=3, replace=False))
+            if p2 - p1 < 1 or p3 - p2 < 1:
+                continue
+            new_t[p1:p3] = np.concatenate([tour[p2:p3], tour[p1:p2]])
+            new_f[p1:p3] = np.concatenate([forward[p2:p3], forward[p1:p2]])
+            for q in (p1 - 1, p1, p3 - 1, p3, p1 + p3 - p2 - 1, p1 + p3 - p2):
+                if 0 <= q < g:
+                    touched[new_t[q]] = True
+        if not touched.any():
+            continue
+        new_t, new_f = _local_search(groups, model, new_t, new_f, nbr, edges, max_rounds,
+                                     cuts=cuts, active=touched)
+        E = _path_edges(groups, new_t, new_f, edges)
+        cum = np.concatenate([[0.0], np.cumsum(E[:g - 1])])
+        after = cum[ends[1:]] - cum[ends[:-1]] + np.where(first_window, E[g], 0.0)
+        keep = after <= before + 1e-9
+        pos_window = np.searchsorted(cuts, np.arange(g), side="right") - 1
+        take = keep[pos_window]
+        tour = np.where(take, new_t, tour)
+        forward = np.where(take, new_f, forward)
     return tour, forward
 
 
@@ -471,24 +664,73 @@ def _apply(tour: Idx, forward: NDArray[np.bool_], kd: int, x: int, y: int, z: in
         tour[x + n_rest:z + 1], forward[x + n_rest:z + 1] = seg_t, seg_f
 
 
+#: the kicked search's budget: KICK_WORK // G² batches, at most KICK_BATCHES_MAX, of windows
+#: of KICK_WINDOW positions. Up to ~500 groups a batch costs mostly a fixed overhead per
+#: local-search round, so small plans get the full 30 batches (many kicks per group, where they
+#: pay most); above, a batch costs O(G) and the count falls as 1/G², so the kicked search's
+#: time falls too (7 batches at 1000 groups, 2 at 2000, none above 2738) and the ordering's time
+#: stays that of steps 1–3 at the largest sizes.
+KICK_WORK = 7_500_000
+KICK_BATCHES_MAX = 30
+KICK_WINDOW = 24
+
+
+def _kick_budget(g: int) -> tuple[int, int]:
+    """(batches, window) of the kicked search for ``g`` groups."""
+    return min(KICK_BATCHES_MAX, KICK_WORK // max(g, 1) ** 2), KICK_WINDOW
+
+
+def route_time(plan: FieldPlan, order: Idx, model: BenchTimeModel,
+               start: tuple[Arr, Arr, float] | None = None) -> float:
+    """Simulated duration (s) of visiting ``plan`` in ``order``: :func:`sequence_time` (the first
+    point taken as reached), or with ``start`` (flange rotation, translation, β) the first point
+    moved to from there, the joints following the path from the start pose's."""
+    if start is None:
+        return sequence_time(plan, order, model)
+    idx = np.asarray(order, dtype=np.int64)
+    R = np.concatenate([np.asarray(start[0], float)[None], plan.flange_rotation_s1[idx]])
+    t = np.concatenate([np.asarray(start[1], float)[None], plan.flange_translation_s1[idx]])
+    b = np.concatenate([[float(start[2])], plan.beta[idx]])
+    moved = robot_moves(rotation_angle_between(R[:-1], R[1:]),
+                        np.linalg.norm(t[1:] - t[:-1], axis=-1), model)
+    return float(np.sum(point_time(robot_path_times(R, t, model),
+                                   stage_move_time(b[:-1], b[1:], model), moved, model)))
+
+
 def order_fields(
     plan: FieldPlan,
     time_model: BenchTimeModel = DEFAULT_TIME_MODEL,
     method: str = "motion",
     *,
+    start: tuple[Arr, Arr, float] | None = None,
+    avoid: ArrayLike | None = None,
     candidates: int = 16,
     search_candidates: int = 8,
     max_rounds: int = 200,
+    kick_batches: int | None = None,
+    kick_window: int | None = None,
+    seed: int = 0,
 ) -> Idx:
     """A permutation of ``range(len(plan))``: the order in which to visit the fields.
 
     ``method="file"`` keeps the file order; ``"motion"`` groups fields sharing a flange pose,
     sweeps β inside each group and tours the groups (nearest neighbour over ``candidates``
     KD-tree neighbours, then 2-opt and Or-opt on the ``search_candidates`` nearest of each
-    group, at most ``max_rounds`` rounds; 0: the nearest-neighbour tour alone), all on the
+    group, at most ``max_rounds`` rounds; 0: the nearest-neighbour tour alone), then an
+    iterated search with ``kick_batches`` batches of double-bridge kicks in windows of
+    ``kick_window`` positions (default :func:`_kick_budget`: many for small plans, few for
+    large; 0: none; random but seeded by ``seed``, so the order is reproducible), all on the
     executed cost (:func:`~bsdf_instrument.timing.move_time`: overlapped moves when the model
-    overlaps them). The motion order is returned only when the time model rates it faster
-    than the file order.
+    overlaps them).
+
+    ``start`` (flange rotation (3, 3), translation (3,) S2 in S1, β rad): where the phase
+    moves from (the park pose), so the first move is part of the cost and the tour begins
+    where it is cheapest from there; None: the start is free (the first point taken as
+    reached). The end is free. ``avoid`` (M, 2) field indices: moves a → b (a = -1: the first
+    move, from ``start``) the safety check refused; the tour avoids moves between those
+    fields' pose groups (both ways) with a penalty of :data:`AVOID_PENALTY_S` each, so it
+    makes one only where no other tour is found. The motion order is returned only when the
+    time model rates it faster than the file order (both from ``start``).
     """
     if method not in METHODS:
         raise ValueError(f"unknown ordering method {method!r}; choose one of {METHODS}")
@@ -498,20 +740,48 @@ def order_fields(
         return file_order
     gid = pose_groups(plan, time_model)
     groups = _Groups(plan, gid, time_model)
-    start = int(gid[0])
+    pairs = np.zeros((0, 2), dtype=np.int64) if avoid is None else \
+        np.asarray(avoid, dtype=np.int64).reshape(-1, 2)
+    if pairs.size and (pairs.max() >= n or pairs.min() < -1):
+        raise ValueError(f"avoid: field indices must lie in -1..{n - 1}, got {pairs.tolist()}")
+    first = pairs[:, 0] < 0
+    groups.avoid_moves(gid, pairs[~first])
+    origin: int | _Start = int(gid[0])
+    if start is not None:
+        origin = _Start.of(groups, time_model, start[0], start[1], start[2],
+                           np.unique(gid[pairs[first, 1]]))
     if len(groups) == 1:
-        tour, forward = np.array([start], dtype=np.int64), np.ones(1, dtype=bool)
+        forward = np.ones(1, dtype=bool)
+        if isinstance(origin, _Start):
+            forward = _enter(time_model, origin.robot, origin.tracker, origin.beta, groups.lo,
+                             groups.hi)[1]
+        tour = np.zeros(1, dtype=np.int64)
     else:
         k = max(1, candidates, search_candidates, TABLE_NEIGHBOURS)
         nb = _Neighbours.of(groups, time_model, k)
-        tour, forward = _nearest_neighbour_tour(groups, time_model, start, max(1, candidates),
+        tour, forward = _nearest_neighbour_tour(groups, time_model, origin, max(1, candidates),
                                                 nb)
         if max_rounds > 0 and len(groups) > 2:
             ks = max(1, min(search_candidates, nb.nbr.shape[1]))
-            edges = _Edges(groups, time_model, nb.nbr, nb.robot, nb.tracker)
+            edges = _Edges(groups, time_model, nb.nbr, nb.robot, nb.tracker,
+                           origin if isinstance(origin, _Start) else None)
             tour, forward = _local_search(groups, time_model, tour, forward, nb.nbr[:, :ks],
                                           edges, max_rounds)
+            batches, window = _kick_budget(len(groups))
+            batches = batches if kick_batches is None else kick_batches
+            window = window if kick_window is None else kick_window
+            if batches > 0:
+                before = np.sort(_adjacent(tour), axis=1)
+                tour, forward = _kicked_search(groups, time_model, tour, forward,
+                                               nb.nbr[:, :ks], edges, batches, window,
+                                               max_rounds, seed)
+                # moves across the windows, from the groups whose tour neighbours changed
+                changed = np.any(before != np.sort(_adjacent(tour), axis=1), axis=1)
+                tour, forward = _local_search(groups, time_model, tour, forward,
+                                              nb.nbr[:, :ks], edges, max_rounds,
+                                              active=changed)
     order = groups.expand(tour, forward)
-    if sequence_time(plan, order, time_model) < sequence_time(plan, file_order, time_model):
+    if route_time(plan, order, time_model, start) < route_time(plan, file_order, time_model,
+                                                               start):
         return order
     return file_order

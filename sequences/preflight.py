@@ -41,13 +41,14 @@ from bsdf_instrument.dryrun import (
     DryRunReport,
     StepNames,
     check_and_report,
+    concat_commands,
     held_commands,
     nominal_characterisation,
     planned_fields,
     step_names,
 )
 from bsdf_instrument.frames import Frame
-from bsdf_instrument.limits import Commands, SafetyLimits, Violation
+from bsdf_instrument.limits import Commands, SafetyLimits, Violation, check_commands
 from bsdf_instrument.planning import Characterisation, FieldPlan
 from bsdf_instrument.timing import BenchTimeModel
 from bsdf_instrument.units import ARCSEC
@@ -108,16 +109,46 @@ class PlannedOrder:
     key: str
 
 
-def _in_visiting_order(bench: Any, plan: FieldPlan, cmds: Commands, fields: np.ndarray,
-                       params: dict[str, Any], orders: list[PlannedOrder]) -> Commands:
+def _refused_moves(bench: Any, char: Characterisation, park: Commands, plan: FieldPlan,
+                   beta_start: float) -> Any:
+    """The preflight's check of a candidate visiting order (plan indices) as the phase moves
+    it — the park commands from ``beta_start``, then the fields, the joints followed from the
+    home joints (the park takes the home turns, so the acquisition's joints do not depend on
+    the phases before): the positions whose move it refuses
+    (:data:`~sequences.phases.common.MOVE_KINDS`)."""
+    from sequences.phases.common import MOVE_KINDS
+
+    limits: SafetyLimits = getattr(bench, "safety_limits", None) or SafetyLimits()
+    arm = getattr(bench, "arm", None)
+    held = replace(park, index=np.full(len(park.index), -1, dtype=np.int64), steps=None)
+
+    def refused(order: np.ndarray) -> np.ndarray:
+        cmds = Commands.from_plan(plan.take(order), phase=held.phase[0] if held.phase else None)
+        res = check_commands(limits, char, concat_commands([held, cmds]), beta_start=beta_start,
+                             arm=arm)
+        return np.unique(np.array([v.index for v in res.violations if v.kind in MOVE_KINDS
+                                   and v.index is not None and v.index >= 0], dtype=np.int64))
+
+    return refused
+
+
+def _in_visiting_order(bench: Any, char: Characterisation, plan: FieldPlan, cmds: Commands,
+                       fields: np.ndarray, params: dict[str, Any], orders: list[PlannedOrder],
+                       park: Commands, beta_start: float, learn: bool = False) -> Commands:
     """The acquire commands in the order the phase visits them (``order: motion|file``), from
-    the phase's one plan; the order (file indices) is added to ``orders`` when every field
-    was planned (otherwise the run is refused anyway)."""
+    the phase's one plan, ordered from the park (β = 0); with ``learn``, remade where the check
+    refuses a move (:func:`sequences.phases.acquire.visiting_order`, :func:`_refused_moves`:
+    the park commands ``park`` from ``beta_start``). The order (file indices) is added to
+    ``orders`` when every field was planned (otherwise the run is refused anyway)."""
     from sequences.phases.acquire import order_key, visiting_order
 
     method = str(params.get("order", "motion"))
     model = _time_model(bench, params)
-    order = visiting_order(plan, list(range(len(cmds.index))), model, method)
+    pose = park_pose(bench)
+    order = visiting_order(plan, list(range(len(cmds.index))), model, method,
+                           start=(pose.rotation, pose.origin, 0.0),
+                           refused=_refused_moves(bench, char, park, plan, beta_start)
+                           if learn else None)
     index = cmds.index[order]
     if len(index) == len(fields):
         orders.append(PlannedOrder(str(cmds.phase[0]) if cmds.phase else "", index,
@@ -237,7 +268,8 @@ def characterisation_betas(bench: Any, sequence: Any,
 
 def sequence_commands(bench: Any, sequence: Any, char: Characterisation,
                       file_betas: np.ndarray | None = None, notes: list[str] | None = None,
-                      *, nominal: bool = True, orders: list[PlannedOrder] | None = None
+                      *, nominal: bool = True, orders: list[PlannedOrder] | None = None,
+                      learn: frozenset[str] = frozenset()
                       ) -> tuple[list[tuple[str, int]], list[Commands], list[Violation]]:
     """(phase key, field count) per phase, the commands in motion order, early violations.
     ``file_betas``: the characterisation file's stage angles (rad), which characterise visits
@@ -246,7 +278,8 @@ def sequence_commands(bench: Any, sequence: Any, char: Characterisation,
     An acquire that reuses another run's calibration is planned with that table, so the
     commands checked carry the corrections the robot will get; every entry of the table is
     checked against the correction bound too. ``notes`` receives what was planned with what,
-    ``orders`` each acquire phase's visiting order. Each phase's fields are planned once."""
+    ``orders`` each acquire phase's visiting order; the acquire phases named in ``learn``
+    order learning the moves the check refuses. Each phase's fields are planned once."""
     from sequences.machine import phase_refs
     from sequences.phases.calibration_source import bound_violations, largest_correction
 
@@ -294,10 +327,12 @@ def sequence_commands(bench: Any, sequence: Any, char: Characterisation,
         if ref.kind == "calibrate":  # robot only: the stage stays at β
             chunks.append(replace(cmds, beta=np.full(len(cmds.beta), beta)))
         else:
-            chunks.append(held_commands(char, park_pose(bench), [DARK_BETA_RAD, 0.0], ref.key,
-                                        home_turns=True, steps=_park_steps(lines, ref)))
-            cmds = _in_visiting_order(bench, plan, cmds, fields, dict(ref.params),
-                                      [] if orders is None else orders)
+            park = held_commands(char, park_pose(bench), [DARK_BETA_RAD, 0.0], ref.key,
+                                 home_turns=True, steps=_park_steps(lines, ref))
+            chunks.append(park)
+            cmds = _in_visiting_order(bench, char, plan, cmds, fields, dict(ref.params),
+                                      [] if orders is None else orders, park, beta,
+                                      ref.key in learn)
             chunks.append(cmds)
             beta = float(cmds.beta[-1])
     return counts, chunks, early
@@ -438,8 +473,30 @@ def preflight(bench: Any, sequence: Any, characterisation: Characterisation | No
                      "measured one")
     notes.extend(exclusion_notes(sequence))
     report = check_and_report(limits, char, counts, chunks, early, nominal=nominal,
-                              beta_start=0.0, notes=notes, arm=getattr(bench, "arm", None))
+                              beta_start=0.0, notes=notes, arm=arm)
+    learn = _learning_phases(sequence, report)
+    if learn:  # an order the check refuses a move of: remade avoiding the refused moves
+        orders = []
+        counts, chunks, early = sequence_commands(bench, sequence, char, file_betas, notes=[],
+                                                  nominal=nominal and vectors is None,
+                                                  orders=orders, learn=learn)
+        notes.append(f"{', '.join(sorted(learn))}: the visiting order was remade avoiding the "
+                     f"moves the check refused ({report.violations[0].message})")
+        report = check_and_report(limits, char, counts, chunks, early, nominal=nominal,
+                                  beta_start=0.0, notes=notes, arm=arm)
     return replace(report, orders=tuple(orders))
+
+
+def _learning_phases(sequence: Any, report: DryRunReport) -> frozenset[str]:
+    """The motion-ordered acquire phases of which the check refused a move (not a pose:
+    :data:`~sequences.phases.common.MOVE_KINDS`), which another visiting order may avoid."""
+    from sequences.machine import phase_refs
+    from sequences.phases.common import MOVE_KINDS
+
+    motion = {ref.key for ref in phase_refs(sequence) if ref.kind == "acquire"
+              and str(ref.params.get("order", "motion")) == "motion"}
+    return frozenset(v.phase for v in report.violations
+                     if v.kind in MOVE_KINDS and v.phase in motion)
 
 
 # --- the one engine: sequence check, run --dry-run and run -------------------------------

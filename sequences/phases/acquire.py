@@ -44,6 +44,7 @@ import dataclasses
 import hashlib
 import math
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -284,13 +285,42 @@ def phase_point_times(plan: FieldPlan, order: np.ndarray, model: BenchTimeModel,
     return moves + model.read_s
 
 
-def visiting_order(plan: FieldPlan, todo: list[int], model: BenchTimeModel,
-                   method: str) -> np.ndarray:
-    """File indices of the fields still to measure, in the order to visit them."""
+#: how many times a visiting order is remade with the moves the safety check refused avoided
+REORDER_ATTEMPTS = 4
+#: the safety check of a candidate visiting order (file indices): the positions in it whose
+#: move the check refuses (the first move, from the park, is position 0)
+RefusedMoves = Callable[[np.ndarray], np.ndarray]
+
+
+def visiting_order(plan: FieldPlan, todo: list[int], model: BenchTimeModel, method: str, *,
+                   start: tuple[np.ndarray, np.ndarray, float] | None = None,
+                   refused: RefusedMoves | None = None) -> np.ndarray:
+    """File indices of the fields still to measure, in the order to visit them: ordered from
+    ``start`` (the park pose and β the phase moves from; None: the first field taken as
+    reached), then, while ``refused`` (the safety check, which stays the authority) refuses
+    moves of the order and names new ones, ordered again with those moves avoided, at most
+    :data:`REORDER_ATTEMPTS` times. The preflight and the acquire phase both order here."""
     todo_idx = np.asarray(todo, dtype=np.int64)
     if todo_idx.size < 2:
         return todo_idx
-    return todo_idx[order_fields(plan.take(todo_idx), model, method=method)]
+    sub = plan.take(todo_idx)
+    order = order_fields(sub, model, method=method, start=start)
+    if refused is None or method == "file":
+        return todo_idx[order]
+    avoid = np.zeros((0, 2), dtype=np.int64)
+    for _ in range(REORDER_ATTEMPTS):
+        bad = np.unique(np.asarray(refused(todo_idx[order]), dtype=np.int64))
+        if not bad.size:
+            break
+        pairs = np.stack([np.where(bad > 0, order[np.maximum(bad - 1, 0)], -1), order[bad]],
+                         axis=1)
+        known = {tuple(p) for p in avoid.tolist()}
+        new = np.array([p for p in pairs.tolist() if tuple(p) not in known], dtype=np.int64)
+        if not new.size:
+            break
+        avoid = np.concatenate([avoid, new.reshape(-1, 2)])
+        order = order_fields(sub, model, method=method, start=start, avoid=avoid)
+    return todo_idx[order]
 
 
 #: readings per point when the phase does not say (``samples``)
@@ -348,11 +378,14 @@ def stored_order(store: Any, phase_key: str, key: str, n_fields: int) -> np.ndar
 
 
 def planned_visit(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, todo: list[int],
-                  model: BenchTimeModel, method: str) -> tuple[np.ndarray, bool]:
+                  model: BenchTimeModel, method: str, *,
+                  start: tuple[np.ndarray, np.ndarray, float] | None = None,
+                  refused: RefusedMoves | None = None) -> tuple[np.ndarray, bool]:
     """(file indices of the fields still to measure in visiting order, reused): the order the
     run stored for this phase (the preflight's, or the one a first attempt made) when it was
     made for these fields with this time model and covers every field to measure, restricted
-    to those; else ordered now (:func:`visiting_order`) and stored for a resume."""
+    to those; else ordered now (:func:`visiting_order` from ``start``, learning what
+    ``refused`` refuses) and stored for a resume."""
     fields = np.asarray(plan.fields, float)
     key = order_key(model, method, fields)
     stored = stored_order(ctx.store, phase.key, key, len(fields))
@@ -361,10 +394,26 @@ def planned_visit(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, todo: list[
         keep = np.isin(stored, todo_idx)
         if int(keep.sum()) == todo_idx.size:
             return stored[keep], True
-    visit = visiting_order(plan, todo, model, method)
+    visit = visiting_order(plan, todo, model, method, start=start, refused=refused)
     if stored is None and visit.size:
         ctx.store.add_step(phase.key, *ORDER_STEP, order_data(visit, key))
     return visit, False
+
+
+def guard_refusals(ctx: RunContext, guard: Any, plan: FieldPlan) -> RefusedMoves:
+    """The motion guard's check of a candidate order (file indices of ``plan``), from where the
+    guard is now (:meth:`MotionGuard.verify_plan`, the measured geometry): the positions whose
+    move it refuses (:data:`~sequences.phases.common.MOVE_KINDS`). It leaves the last order
+    verified, so the phase need not verify the order it then visits again."""
+    def refused(order: np.ndarray) -> np.ndarray:
+        guard.verify_plan(ctx, plan.flange_rotation_s1[order], plan.flange_translation_s1[order],
+                          plan.beta[order], plan.corrections(order))
+        vp = guard.plan
+        if vp is None or vp.refused_moves is None:
+            return np.zeros(0, dtype=np.int64)
+        return np.flatnonzero(vp.refused_moves)
+
+    return refused
 
 
 def _range(params: dict[str, Any]) -> float | None:
@@ -507,12 +556,17 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
                            and guard.limits.keep_out is not None,
                            concurrent=bool(getattr(ctx.instrument("robot"), "concurrent_moves",
                                                    False)))
-    visit, reused = planned_visit(ctx, phase, plan, todo, model, method)
     park = park_pose(ctx)
     every_min = float(params.get("reference", {}).get("every_min", DEFAULT_REFERENCE_EVERY_MIN))
     source = SourceReference(ctx, phase, every_min * 60.0, optics.source_drift_rel_per_h)
     if todo:
         source.measure()
+    # ordered (when no stored order serves) from where the reference leaves the sample: the
+    # park, β = 0, the guard's check there teaching the ordering the moves it refuses
+    start = (park.rotation, park.origin, 0.0)
+    visit, reused = planned_visit(ctx, phase, plan, todo, model, method, start=start,
+                                  refused=None if guard is None else
+                                  guard_refusals(ctx, guard, plan))
     twin = ctx.twin
     # per-field values as Python floats once: indexing numpy arrays per point costs more
     angles, betas = fields.tolist(), plan.beta.tolist()
@@ -521,10 +575,13 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
     loop_start = time.perf_counter()
     overlap = np.zeros(visit.size, dtype=bool)  # moves robot and stage make together
     if guard is not None and visit.size:  # every move of the order at once, measured geometry
-        verified = guard.verify_plan(ctx, plan.flange_rotation_s1[visit],
-                                     plan.flange_translation_s1[visit], plan.beta[visit],
-                                     plan.corrections(visit))
         vp = guard.plan
+        if vp is None or not _verified(vp, plan, visit):
+            guard.verify_plan(ctx, plan.flange_rotation_s1[visit],
+                              plan.flange_translation_s1[visit], plan.beta[visit],
+                              plan.corrections(visit))
+            vp = guard.plan
+        verified = 0 if vp is None else int(vp.ok.sum())
         if vp is not None and vp.overlap is not None and model.overlap_moves:
             overlap = np.array(vp.overlap, dtype=bool)
         ctx.log.info("acquisition_moves_verified", moves=int(visit.size), clear=verified,
@@ -552,6 +609,14 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
     ctx.summary.setdefault("acquire_loop_wall_s", {})[phase.key] = time.perf_counter() - loop_start
     ctx.summary["bsdf_vs_true"] = compare_with_truth(ctx.store.points(phase=phase.key))
     ctx.log.info("acquired", points=ctx.summary["points"][phase.key], planned=len(fields))
+
+
+def _verified(vp: Any, plan: FieldPlan, visit: np.ndarray) -> bool:
+    """Whether the guard's verified plan is of these moves (the ordering's last check)."""
+    return (len(vp.ok) == visit.size
+            and vp.rotation.tobytes() == plan.flange_rotation_s1[visit].tobytes()
+            and vp.translation.tobytes() == plan.flange_translation_s1[visit].tobytes()
+            and vp.beta.tobytes() == plan.beta[visit].tobytes())
 
 
 def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np.ndarray,

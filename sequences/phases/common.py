@@ -113,6 +113,14 @@ def measure_s3(ctx: RunContext, char: Any, geometry: Any, plan: Any, k: int,
 CONTROLLER_IK_TOLERANCE_DEG = 2.0
 
 
+#: violation kinds that belong to a move (from the previous command), not to a pose alone: a
+#: different visiting order can avoid them (the keep-out of the stage turning with the previous
+#: pose held or from the previous β, and the joint path from the previous pose: straight-line
+#: reach, joint limits wound up along the way, singularities, joint excursion, the unwinding
+#: joint move's sweep)
+MOVE_KINDS = frozenset({"keep_out", "joint_path", "joint_limit", "singularity", "joint_move"})
+
+
 @dataclass(frozen=True, eq=False)
 class VerifiedPlan:
     """Moves checked in advance by :meth:`MotionGuard.verify_plan`, in motion order: command k
@@ -142,6 +150,9 @@ class VerifiedPlan:
     overlap: NDArray[np.bool_] | None = None
     #: the flange pose held when the plan was verified (command 0 moves from it)
     start: tuple[Arr, Arr] | None = None
+    #: per command, the check refused its move, not its pose alone (a violation of
+    #: :data:`MOVE_KINDS`): another visiting order may avoid it (None: not recorded)
+    refused_moves: NDArray[np.bool_] | None = None
 
     def overlaps(self, k: int, flange: tuple[Arr, Arr] | None) -> bool:
         """Command k may move robot and stage together, the robot starting from ``flange``
@@ -276,6 +287,7 @@ class MotionGuard:
         n = len(b)
         b_from = np.concatenate([[self.beta], b[:-1]]) if n else np.zeros(0)
         ok = np.isfinite(b) & np.isfinite(b_from)
+        refused = np.zeros(n, dtype=bool)  # moves (not poses) the check refused
         R1, o1 = char.s1_in_s0.rotation, char.s1_in_s0.origin
         Rt, ot = char.tool.rotation, char.tool.origin
         for s in range(0, n, VERIFY_CHUNK):  # chunks bound the temporaries' memory
@@ -300,6 +312,7 @@ class MotionGuard:
                                 np.where(good[:, None], t[sl] @ R1.T + o1, 0.0),
                                 np.where(good, b_from[sl], 0.0), np.where(good, b[sl], 0.0))
             ok[sl] = good & np.isfinite(c) & (c >= 0)
+            refused[sl] = good & ~ok[sl]
         joints = joint_move = None
         if self._joint_checked() and n:
             idx = np.arange(n)
@@ -310,10 +323,11 @@ class MotionGuard:
             for v in found:
                 if v.index is not None:
                     ok[v.index] = False
+                    refused[v.index] |= v.kind in MOVE_KINDS
             joints, joint_move = res.joints, res.joint_move
         overlap, start = self._overlap(char, R, t, b_from, b, ok, joint_move)
         self.plan = VerifiedPlan(char, self.limits, R, t, b_from, b, ok, rc, tc, joints,
-                                 joint_move, overlap, start)
+                                 joint_move, overlap, start, refused)
         return int(ok.sum())
 
     def _overlap(self, char: Any, R: Arr, t: Arr, b_from: Arr, b: Arr, ok: NDArray[np.bool_],

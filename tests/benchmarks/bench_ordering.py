@@ -20,11 +20,15 @@ csl-config1 limits) passes, else robot then stage; ``executed_sequential_s`` the
 moved in sequence. ``reference_s``: the executed time of an independent near-optimal tour on the
 same cost, from LKH-3 (the ``elkai`` package, a benchmark-only dependency: ``pip install
 elkai``), solved as a symmetric TSP on two nodes per pose group (its two sweep ends, tied by
-a forced edge) and a free start and end; where LKH's full matrix would not fit
+a forced edge), a start node (the park pose at β = 0, where the phase's first move starts; its
+edges the first move's cost) and a free end node tied to it by a forced edge; every executed
+time here includes the first move from the park, and the ordering is given that start (as
+the preflight and the acquire phase give it); where LKH's full matrix would not fit
 (``--reference-max-groups``) or elkai is absent, the best of the library's own local search
 from ``--starts`` random starts instead (not independent: ``reference_method`` says which).
 ``--sizes 100,500,2000,5000`` adds the same figures for seeded random subsets of a fine grid
-(``order_s``: the ordering's compute time).
+(``order_s``: the ordering's compute time; ``kick_batches``: the iterated search's default
+budget at that group count).
 
     PYTHONPATH=. python tests/benchmarks/bench_ordering.py [--sequence PATH] [--track]
         [--cartesian] [--sizes N,...] [--no-reference] [--json]
@@ -133,31 +137,46 @@ def bench_limits(name: str = BENCH) -> Any:
     return load_bench(packaged_bench(name)).safety_limits
 
 
-def overlap_flags(plan: Any, order: np.ndarray, char: Any, limits: Any) -> np.ndarray:
-    """Per move of ``order`` (the first taken as reached: False), whether robot and stage may
-    move together: the guard's check (:func:`overlap_clearance`) from the previous pose."""
+def park_start(name: str = BENCH) -> tuple[np.ndarray, np.ndarray, float]:
+    """Where the acquire phase's first move starts: the bench's park pose, β = 0."""
+    from bsdf_instrument.config import load_bench
+    from sequences.preflight import park_pose
+    from sim.resources import packaged_bench
+
+    park = park_pose(load_bench(packaged_bench(name)))
+    return park.rotation, park.origin, 0.0
+
+
+def overlap_flags(plan: Any, order: np.ndarray, char: Any, limits: Any,
+                  start: tuple[np.ndarray, np.ndarray, float]) -> np.ndarray:
+    """Per move of ``order`` (the first from ``start``), whether robot and stage may move
+    together: the guard's check (:func:`overlap_clearance`) from the previous pose."""
     from bsdf_instrument.limits import overlap_clearance
 
-    R, t, b = (plan.flange_rotation_s1[order], plan.flange_translation_s1[order],
-               plan.beta[order])
+    R = np.concatenate([start[0][None], plan.flange_rotation_s1[order]])
+    t = np.concatenate([start[1][None], plan.flange_translation_s1[order]])
+    b = np.concatenate([[start[2]], plan.beta[order]])
     c = overlap_clearance(limits, char, R[:-1], t[:-1], R[1:], t[1:], b[:-1], b[1:])
-    return np.concatenate([[False], np.isfinite(c) & (c >= 0)])
+    return np.isfinite(c) & (c >= 0)
 
 
 def executed_s(plan: Any, order: np.ndarray, model: BenchTimeModel,
-               overlap: np.ndarray | None) -> float:
-    """What the acquire phase executes for ``order`` (first point reached)."""
+               overlap: np.ndarray | None,
+               start: tuple[np.ndarray, np.ndarray, float]) -> float:
+    """What the acquire phase executes for ``order``, the first move from ``start``."""
     from sequences.phases.acquire import phase_point_times
 
-    return float(phase_point_times(plan, order, model, None, overlap=overlap).sum())
+    return float(phase_point_times(plan, order, model, start, overlap=overlap).sum())
 
 
-def _lkh_order(plan: Any, model: BenchTimeModel, runs: int = 1, seed: int = 1) -> np.ndarray:
+def _lkh_order(plan: Any, model: BenchTimeModel, start: tuple[np.ndarray, np.ndarray, float],
+               runs: int = 1, seed: int = 1) -> np.ndarray:
     """LKH-3 (elkai) on the ordering's executed cost: nodes 2g, 2g+1 = the low and high β ends
-    of pose group g, a forced edge between them, a free dummy start/end; returns the order."""
+    of pose group g, a forced edge between them; a start node S (the park, its edge to a node
+    the first move's cost) tied by a forced edge to a free end node F; returns the order."""
     from elkai import _elkai  # type: ignore[import-not-found]
 
-    from bsdf_instrument.ordering import _Groups, _robot_costs
+    from bsdf_instrument.ordering import _Groups, _robot_costs, _Start
 
     gid = pose_groups(plan, model)
     groups = _Groups(plan, gid, model)
@@ -172,22 +191,32 @@ def _lkh_order(plan: Any, model: BenchTimeModel, runs: int = 1, seed: int = 1) -
     grp = np.repeat(np.arange(G), 2)
     cost = (move_time(robot[grp][:, grp], stage_move_time(ends[:, None], ends[None], model),
                       model) + tracker[grp][:, grp])
+    first = _Start.of(groups, model, start[0], start[1], start[2], np.zeros(0, np.int64))
+    first_cost = first.cost(grp, ends, model)  # S → node: the first move, into that end
     scale = 1e4  # 0.1 ms resolution
-    big = int(scale * (cost.max() + 10.0)) * 4
-    W = np.full((2 * G + 1, 2 * G + 1), big, dtype=np.int64)
+    big = int(scale * (max(cost.max(), first_cost.max()) + 10.0)) * 4
+    S, F = 2 * G, 2 * G + 1
+    W = np.full((2 * G + 2, 2 * G + 2), big, dtype=np.int64)
     W[:2 * G, :2 * G] += np.rint(cost * scale).astype(np.int64)
-    W[2 * G, :] = W[:, 2 * G] = big  # the dummy: free start and end
+    W[S, :2 * G] = W[:2 * G, S] = big + np.rint(first_cost * scale).astype(np.int64)
+    W[F, :] = W[:, F] = big  # the free end
+    W[S, F] = W[F, S] = 0
     W[np.arange(0, 2 * G, 2), np.arange(1, 2 * G, 2)] = 0
     W[np.arange(1, 2 * G, 2), np.arange(0, 2 * G, 2)] = 0
     np.fill_diagonal(W, 0)
     buf = io.StringIO()
     np.savetxt(buf, W, fmt="%d")
-    problem = (f"TYPE : TSP\nDIMENSION : {2 * G + 1}\nEDGE_WEIGHT_TYPE : EXPLICIT\n"
+    problem = (f"TYPE : TSP\nDIMENSION : {2 * G + 2}\nEDGE_WEIGHT_TYPE : EXPLICIT\n"
                f"EDGE_WEIGHT_FORMAT : FULL_MATRIX\nEDGE_WEIGHT_SECTION\n{buf.getvalue()}")
     params = f"RUNS = {runs}\nSEED = {seed}\nPROBLEM_FILE = :stdin:\n"
     tour = [int(v) - 1 for v in _elkai.solve_problem(params, problem)]
-    k = tour.index(2 * G)
-    tour = tour[k + 1:] + tour[:k]
+    k = tour.index(S)
+    tour = tour[k:] + tour[:k]  # S first
+    if tour[1] == F:  # S, F, ...: read the cycle the other way
+        tour = [S, *tour[1:][::-1]]
+    if tour[-1] != F:
+        raise RuntimeError("LKH broke the forced start-end edge: raise the forcing weight")
+    tour = tour[1:-1]
     order_g, fw = [], []
     for a, b in zip(tour[0::2], tour[1::2], strict=True):
         if a // 2 != b // 2:
@@ -197,54 +226,66 @@ def _lkh_order(plan: Any, model: BenchTimeModel, runs: int = 1, seed: int = 1) -
     return groups.expand(np.array(order_g, dtype=np.int64), np.array(fw, dtype=bool))
 
 
-def _multistart_order(plan: Any, model: BenchTimeModel, starts: int, seed: int = 1
-                      ) -> np.ndarray:
+def _multistart_order(plan: Any, model: BenchTimeModel, starts: int,
+                      start: tuple[np.ndarray, np.ndarray, float], seed: int = 1) -> np.ndarray:
     """The best of the library's ordering from ``starts`` seeded random file orders."""
+    from bsdf_instrument.ordering import route_time
+
     rng = np.random.default_rng(seed)
     best, best_s = None, np.inf
     for _ in range(starts):
         perm = rng.permutation(len(plan))
-        o = perm[order_fields(plan.take(perm), model, max_rounds=10_000)]
-        s = sequence_time(plan, o, model)
+        o = perm[order_fields(plan.take(perm), model, start=start, max_rounds=10_000)]
+        s = route_time(plan, o, model, start)
         if s < best_s:
             best, best_s = o, s
     assert best is not None
     return best
 
 
-def reference(plan: Any, model: BenchTimeModel, max_groups: int, starts: int
-              ) -> tuple[np.ndarray, str]:
-    """A near-optimal order on the same cost and the method that found it."""
+def reference(plan: Any, model: BenchTimeModel, max_groups: int, starts: int,
+              start: tuple[np.ndarray, np.ndarray, float]) -> tuple[np.ndarray, str]:
+    """A near-optimal order on the same cost (from the same start) and the method that found
+    it."""
     G = int(pose_groups(plan, model).max() + 1)
     if max_groups >= G:
         try:
-            return _lkh_order(plan, model), "LKH-3 (elkai)"
+            return _lkh_order(plan, model, start), "LKH-3 (elkai)"
         except ImportError:
             pass
-    return _multistart_order(plan, model, starts), f"own local search, best of {starts} starts"
+    return (_multistart_order(plan, model, starts, start),
+            f"own local search, best of {starts} starts")
 
 
 def figures(plan: Any, model: BenchTimeModel, char: Any, limits: Any, *,
             ref: bool, max_groups: int, starts: int) -> dict[str, Any]:
-    """Ordering time, executed time (overlap where clear, and in sequence), the reference."""
+    """Ordering time, executed time (overlap where clear, and in sequence), the reference, all
+    from the park (the acquire phase's first move)."""
+    start = park_start()
     t0 = time.perf_counter()
-    order = order_fields(plan, model, method="motion")
+    order = order_fields(plan, model, method="motion", start=start)
     order_s = time.perf_counter() - t0
+    from bsdf_instrument.ordering import _kick_budget
+
     seq_model = replace(model, overlap_moves=False)
+    groups = int(pose_groups(plan, model).max() + 1)
     out: dict[str, Any] = {
         "fields": len(plan),
-        "pose_groups": int(pose_groups(plan, model).max() + 1),
+        "pose_groups": groups,
+        "kick_batches": _kick_budget(groups)[0],
         "order_s": order_s,
-        "executed_s": executed_s(plan, order, model, overlap_flags(plan, order, char, limits)),
-        "executed_sequential_s": executed_s(plan, order, seq_model, None),
-        "overlapped_moves": int(overlap_flags(plan, order, char, limits).sum()),
+        "executed_s": executed_s(plan, order, model,
+                                 overlap_flags(plan, order, char, limits, start), start),
+        "executed_sequential_s": executed_s(plan, order, seq_model, None, start),
+        "overlapped_moves": int(overlap_flags(plan, order, char, limits, start).sum()),
     }
     if ref:
         t0 = time.perf_counter()
-        r, method = reference(plan, model, max_groups, starts)
+        r, method = reference(plan, model, max_groups, starts, start)
         out["reference_compute_s"] = time.perf_counter() - t0
         out["reference_method"] = method
-        out["reference_s"] = executed_s(plan, r, model, overlap_flags(plan, r, char, limits))
+        out["reference_s"] = executed_s(plan, r, model, overlap_flags(plan, r, char, limits,
+                                                                      start), start)
         out["ordered_over_reference"] = out["executed_s"] / out["reference_s"]
     return out
 
@@ -273,7 +314,7 @@ def run(path: pathlib.Path, track: bool = False, cartesian: bool = False,
                           track_after_robot_move=track)
     model = flat if cartesian else replace(flat, arm=bench_arm())
     t0 = time.perf_counter()
-    order = order_fields(plan, model, method="motion")
+    order = order_fields(plan, model, method="motion", start=park_start())
     elapsed = time.perf_counter() - t0
     naive = sequence_time(plan, None, model)
     ordered = sequence_time(plan, order, model)

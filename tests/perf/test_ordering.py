@@ -194,3 +194,82 @@ def test_local_search_runs_at_every_size_and_never_lengthens_the_tour() -> None:
     improved = order_fields(plan, MODEL)
     assert len(np.unique(pose_groups(plan))) > 1500  # above the old 2-opt limit
     assert sequence_time(plan, improved, MODEL) < sequence_time(plan, nn_only, MODEL)
+
+
+def _distinct_pose_fields(seed: int, n: int) -> np.ndarray:
+    """``n`` seeded random fields at oblique incidence whose commanded poses all differ."""
+    rng = np.random.default_rng(seed)
+    f = np.radians(np.column_stack([rng.uniform(15, 60, 4 * n), np.zeros(4 * n),
+                                    rng.uniform(10, 70, 4 * n), rng.uniform(20, 340, 4 * n)]))
+    a = field_alpha(*f.T)
+    f = f[(a > 6 * DEG) & (a < 174 * DEG)]
+    _, first = np.unique(pose_groups(plan_of(f), MODEL), return_index=True)
+    return f[np.sort(first)][:n]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_small_plans_reach_the_brute_force_optimum(seed: int) -> None:
+    """Seven poses: every order is tried; the ordering finds the shortest (any start)."""
+    from itertools import permutations
+
+    plan = plan_of(_distinct_pose_fields(seed, 7))
+    assert len(np.unique(pose_groups(plan, MODEL))) == 7
+    best = min(sequence_time(plan, np.array(p), MODEL) for p in permutations(range(7)))
+    assert sequence_time(plan, order_fields(plan, MODEL), MODEL) == pytest.approx(best, abs=1e-9)
+
+
+def _search_setup(seed: int, n: int):  # type: ignore[no-untyped-def]
+    from bsdf_instrument.ordering import (
+        TABLE_NEIGHBOURS,
+        _Edges,
+        _Groups,
+        _nearest_neighbour_tour,
+        _Neighbours,
+    )
+
+    plan = plan_of(_distinct_pose_fields(seed, n))
+    groups = _Groups(plan, pose_groups(plan, MODEL), MODEL)
+    nb = _Neighbours.of(groups, MODEL, TABLE_NEIGHBOURS)
+    tour, forward = _nearest_neighbour_tour(groups, MODEL, 0, 16, nb)
+    edges = _Edges(groups, MODEL, nb.nbr, nb.robot, nb.tracker)
+    return groups, nb, tour, forward, edges
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_kicked_search_never_returns_a_longer_path_than_its_start(seed: int) -> None:
+    """Kicks that do not pay are undone window by window: from the nearest-neighbour tour and
+    from its own local optimum, the path is a permutation and never longer."""
+    from bsdf_instrument.ordering import _kicked_search, _local_search, _path_edges
+
+    groups, nb, tour, forward, edges = _search_setup(seed, 150)
+    g = len(groups)
+    optimum = _local_search(groups, MODEL, tour, forward, nb.nbr[:, :8], edges, 200)
+    for start_t, start_f in ((tour, forward), optimum):
+        t, f = _kicked_search(groups, MODEL, start_t, start_f, nb.nbr[:, :8], edges,
+                              batches=6, window=16, max_rounds=200, seed=seed)
+        assert np.array_equal(np.sort(t), np.arange(g))
+        assert (_path_edges(groups, t, f, edges).sum()
+                <= _path_edges(groups, start_t, start_f, edges).sum() + 1e-9)
+
+
+def test_the_kicked_search_is_deterministic_for_a_seed_and_improves_the_local_optimum() -> None:
+    groups, nb, tour, forward, edges = _search_setup(5, 200)
+    from bsdf_instrument.ordering import _kicked_search, _local_search, _path_edges
+
+    t0, f0 = _local_search(groups, MODEL, tour, forward, nb.nbr[:, :8], edges, 200)
+    runs = [_kicked_search(groups, MODEL, t0, f0, nb.nbr[:, :8], edges, batches=20,
+                           window=24, max_rounds=200, seed=11) for _ in range(2)]
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+    assert (_path_edges(groups, *runs[0], edges).sum()
+            < _path_edges(groups, t0, f0, edges).sum() - 1e-6)
+
+
+def test_the_hashed_edge_index_agrees_with_a_binary_search() -> None:
+    from bsdf_instrument.ordering import _KeyIndex
+
+    rng = np.random.default_rng(2)
+    keys = np.unique(rng.integers(0, 10**9, 5000))
+    query = np.concatenate([rng.choice(keys, 3000), rng.integers(0, 10**9, 3000)])
+    j = np.minimum(np.searchsorted(keys, query), keys.size - 1)
+    np.testing.assert_array_equal(_KeyIndex(keys).find(query), np.where(keys[j] == query, j, -1))
