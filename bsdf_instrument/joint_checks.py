@@ -37,7 +37,7 @@ from bsdf_instrument.kinematics import (
     ArmSetup,
     forward,
     inverse,
-    inverse_on_branch,
+    inverse_on_branch_fk,
     nearest_copy,
 )
 from bsdf_instrument.rotations import exp_map, log_map
@@ -173,10 +173,12 @@ _KEYS = ("joints", "reach", "on_branch", "path_ok", "limit_joint", "limit_excess
          "elbow", "shoulder", "move_joint", "move", "joint_move", "start", "alternative")
 
 
-def _measures(model: ArmModel, q: Arr, valid: NDArray[np.bool_]) -> tuple[Arr, Arr, Arr]:
-    """Min |sin q5|, |sin q3| and shoulder distance over the samples (axis 1) of valid joints."""
+def _measures(model: ArmModel, q: Arr, valid: NDArray[np.bool_],
+              fk: tuple[Arr, Arr] | None = None) -> tuple[Arr, Arr, Arr]:
+    """Min |sin q5|, |sin q3| and shoulder distance over the samples (axis 1) of valid joints;
+    ``fk``: the flange poses of ``q`` where valid, when known (the IK's verification)."""
     d4 = abs(model.d[3])
-    Rf, pf = forward(model, np.where(valid[..., None], q, 0.0))
+    Rf, pf = forward(model, np.where(valid[..., None], q, 0.0)) if fk is None else fk
     p05 = pf - model.d[5] * Rf[..., :, 2]
     r = np.hypot(p05[..., 0], p05[..., 1])
     inf = np.inf
@@ -193,7 +195,8 @@ def _lines(setup: ArmSetup, b: int, q_prev: Arr, R0: Arr, t0: Arr, R1: Arr, t1: 
     w = log_map(np.swapaxes(R0, -1, -2) @ R1)  # (m, 3): each move's rotation
     Rs, ts = _slerp_samples(R0, t0, w, t1, s)  # (m, S, 3, 3), (m, S, 3)
     Rb, tb = setup.to_base(Rs, ts)
-    q, valid = inverse_on_branch(model, Rb, tb, b, q6=q_prev[5])  # (m, S, 6), (m, S)
+    # (m, S, 6), (m, S), and the flange poses that verified them (the measures reuse them)
+    q, valid, Rq, pq = inverse_on_branch_fk(model, Rb, tb, b, q6=q_prev[5])
     S = len(s)
     # follow each joint continuously: invalid samples hold the previous valid joints
     flat = q.reshape(-1, 6)
@@ -217,7 +220,7 @@ def _lines(setup: ArmSetup, b: int, q_prev: Arr, R0: Arr, t0: Arr, R1: Arr, t1: 
     hard = np.maximum(model.lower - follow, follow - model.upper)
     excess = np.where(fine[:, None, None], hard, excess)
     worst = excess.max(axis=1)  # (m, 6)
-    wrist, elbow, shoulder = _measures(model, q, valid)
+    wrist, elbow, shoulder = _measures(model, q, valid, (Rq, pq))
     start = np.concatenate([q_prev[None], target[:-1]])
     step = np.abs(target - start)
     return {"joints": target, "reach": reach_any, "on_branch": valid[:, -1],

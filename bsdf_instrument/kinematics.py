@@ -212,9 +212,32 @@ def joint_frames(model: ArmModel, q: ArrayLike) -> Arr:
 
 
 def forward(model: ArmModel, q: ArrayLike) -> tuple[Arr, Arr]:
-    """Flange pose in the base frame for joints ``q (..., 6)``: ``(R (..., 3, 3), p (..., 3))``."""
-    T = joint_frames(model, q)[..., 6, :, :]
-    return T[..., :3, :3], T[..., :3, 3]
+    """Flange pose in the base frame for joints ``q (..., 6)``: ``(R (..., 3, 3), p (..., 3))``.
+
+    The product of :func:`link_transforms` (the last of :func:`joint_frames`), composed column
+    by column: link i turns the frame's x, y columns by θ_i about its z, moves the origin by
+    d_i along z and a_i along the new x, then turns y, z by α_i about x — no 4×4 products, a
+    few times faster (the safety checks solve and verify ~10⁶ poses on a large run)."""
+    q = np.asarray(q, float)
+    th = q + np.asarray(model.theta_offset)
+    ct, st = np.cos(th), np.sin(th)
+    zero = np.zeros(q.shape[:-1])
+    X = Y = Z = p = np.empty(0)
+    for i in range(6):
+        c, s = ct[..., i, None], st[..., i, None]
+        if i == 0:  # the base frame is the identity
+            X = np.stack([ct[..., 0], st[..., 0], zero], -1)
+            Y = np.stack([-st[..., 0], ct[..., 0], zero], -1)
+            Z = np.broadcast_to(np.array([0.0, 0.0, 1.0]), X.shape)
+            p = model.a[0] * X + model.d[0] * Z
+        else:
+            X, Y = X * c + Y * s, Y * c - X * s
+            p = p + model.d[i] * Z + model.a[i] * X
+        al = model.alpha[i]
+        if al != 0.0:
+            ca, sa = math.cos(al), math.sin(al)
+            Y, Z = Y * ca + Z * sa, Z * ca - Y * sa
+    return np.stack([X, Y, Z], -1), p
 
 
 # --- inverse ---------------------------------------------------------------------------------
@@ -233,7 +256,8 @@ def _check_structure(model: ArmModel) -> None:
 def _solve(model: ArmModel, R: Arr, p: Arr, q6: Arr, shoulder: Arr, wrist: Arr, elbow: Arr
            ) -> tuple[Arr, NDArray[np.bool_]]:
     """The closed form on the branches given by the bits (0/1 arrays broadcast with the poses
-    ``R (..., 3, 3)``, ``p (..., 3)``, ``q6 (...)``): ``(q (..., 6), valid (...))``."""
+    ``R (..., 3, 3)``, ``p (..., 3)``, ``q6 (...)``): ``(q (..., 6), candidate (...))``, not
+    yet verified (:func:`_solve_verified`)."""
     d1, d4, d5, d6 = model.d[0], model.d[3], model.d[4], model.d[5]
     a2, a3 = model.a[1], model.a[2]
     p05 = p - d6 * R[..., :, 2]
@@ -277,7 +301,16 @@ def _solve(model: ArmModel, R: Arr, p: Arr, q6: Arr, shoulder: Arr, wrist: Arr, 
                        axis=-1))
     ok = np.broadcast_to(ok, lead)
     q = np.where(ok[..., None], q, 0.0)
-    return q, _verified(model, q, ok, R, p)
+    return q, ok
+
+
+def _solve_verified(model: ArmModel, R: Arr, p: Arr, q6: Arr, shoulder: Arr, wrist: Arr,
+                    elbow: Arr) -> tuple[Arr, NDArray[np.bool_], Arr, Arr]:
+    """:func:`_solve` and the verification of its candidates: ``(q, valid, R_fk, p_fk)``, the
+    last two the forward kinematics of ``q`` (exact wherever ``valid``)."""
+    q, ok = _solve(model, R, p, q6, shoulder, wrist, elbow)
+    valid, Rq, pq = _verified_fk(model, q, ok, R, p)
+    return q, valid, Rq, pq
 
 
 def _poses(R: ArrayLike, p: ArrayLike, q6: ArrayLike) -> tuple[Arr, Arr, Arr, tuple[int, ...]]:
@@ -299,8 +332,8 @@ def inverse(model: ArmModel, R: ArrayLike, p: ArrayLike, q6: ArrayLike = 0.0
     _check_structure(model)
     R, p, q6, _ = _poses(R, p, q6)
     k = np.arange(N_BRANCHES)
-    return _solve(model, R[..., None, :, :], p[..., None, :], q6[..., None],
-                  k >> 2, (k >> 1) & 1, k & 1)
+    return _solve_verified(model, R[..., None, :, :], p[..., None, :], q6[..., None],
+                           k >> 2, (k >> 1) & 1, k & 1)[:2]
 
 
 def inverse_on_branch(model: ArmModel, R: ArrayLike, p: ArrayLike, branch_index: ArrayLike,
@@ -308,19 +341,34 @@ def inverse_on_branch(model: ArmModel, R: ArrayLike, p: ArrayLike, branch_index:
     """The solution on one branch per pose (``branch_index`` broadcast with the poses):
     ``(q (..., 6), valid (...))`` — :func:`inverse` restricted to that branch, at an eighth of
     the cost (what a linear move, which keeps its branch, needs)."""
+    return inverse_on_branch_fk(model, R, p, branch_index, q6)[:2]
+
+
+def inverse_on_branch_fk(model: ArmModel, R: ArrayLike, p: ArrayLike, branch_index: ArrayLike,
+                         q6: ArrayLike = 0.0) -> tuple[Arr, NDArray[np.bool_], Arr, Arr]:
+    """:func:`inverse_on_branch` with the forward kinematics that verified it:
+    ``(q, valid, R_fk (..., 3, 3), p_fk (..., 3))``, the flange pose of ``q`` wherever
+    ``valid`` (a caller measuring the solutions' poses need not compute them again)."""
     _check_structure(model)
     R, p, q6, lead = _poses(R, p, q6)
     b = np.broadcast_to(np.asarray(branch_index, np.int64), lead)
-    return _solve(model, R, p, q6, b >> 2, (b >> 1) & 1, b & 1)
+    return _solve_verified(model, R, p, q6, b >> 2, (b >> 1) & 1, b & 1)
 
 
 def _verified(model: ArmModel, q: Arr, ok: NDArray[np.bool_], R: Arr, p: Arr
               ) -> NDArray[np.bool_]:
     """``ok`` where the forward kinematics of ``q`` reproduce the poses (1e-9 m, 1e-9)."""
+    return _verified_fk(model, q, ok, R, p)[0]
+
+
+def _verified_fk(model: ArmModel, q: Arr, ok: NDArray[np.bool_], R: Arr, p: Arr
+                 ) -> tuple[NDArray[np.bool_], Arr, Arr]:
+    """:func:`_verified` with the forward kinematics it computed, of ``q`` where ``ok`` (of
+    zero joints elsewhere)."""
     Rq, pq = forward(model, np.where(ok[..., None], q, 0.0))
     perr = np.linalg.norm(pq - p, axis=-1)
     rerr = np.linalg.norm(Rq - R, axis=(-2, -1))
-    return ok & (perr <= SOLUTION_TOL_M) & (rerr <= SOLUTION_TOL_RAD)
+    return ok & (perr <= SOLUTION_TOL_M) & (rerr <= SOLUTION_TOL_RAD), Rq, pq
 
 
 def branch(model: ArmModel, q: ArrayLike) -> NDArray[np.int64]:

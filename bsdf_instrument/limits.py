@@ -737,10 +737,22 @@ def arm_direction(char: Characterisation, beta: ArrayLike) -> Arr:
     return _rotate_about(axis, table.v_observation[j], b - table.beta[j])
 
 
-def _point_segment_distance(p: Arr, a: Arr, b: Arr) -> Arr:
-    ab = b - a
-    t = np.clip(np.sum((p - a) * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-300), 0.0, 1.0)
-    return np.linalg.norm(p - (a + t[..., None] * ab), axis=-1)
+def _mul3(a: Arr, b: Arr) -> Arr:
+    """The matrix product ``a @ b`` of (..., n, 3) and (..., 3, m), as three element-wise
+    products summed in order: each element rounded the same whatever the leading shape."""
+    return (a[..., :, 0, None] * b[..., None, 0, :] + a[..., :, 1, None] * b[..., None, 1, :]
+            + a[..., :, 2, None] * b[..., None, 2, :])
+
+
+def _end_distance2(x: Arr, y: Arr, theta: Arr, inner: float, outer: float) -> Arr:
+    """Squared in-plane distance of points (x, y) (arm-plane coordinates) to the arm's segment
+    at angle ``theta`` from radius ``inner`` to ``outer``: the point's component along the arm
+    clamped to the segment, and the perpendicular one (add h² for the 3-D distance)."""
+    c, s = np.cos(theta), np.sin(theta)
+    along = x * c + y * s
+    off = along - np.clip(along, inner, outer)
+    perp = y * c - x * s
+    return off * off + perp * perp
 
 
 def _wrap(x: Arr) -> Arr:
@@ -775,10 +787,6 @@ class _ArmPlane:
 
     def angle(self, v: Arr) -> Arr:
         return np.arctan2(v @ self.e2, v @ self.e1)
-
-    def segment(self, keep: KeepOut, theta: Arr) -> tuple[Arr, Arr]:
-        d = np.cos(theta)[..., None] * self.e1 + np.sin(theta)[..., None] * self.e2
-        return self.base + keep.arm_inner_radius_m * d, self.base + keep.arm_outer_radius_m * d
 
 
 #: poses per vectorised chunk of :func:`sweep_clearance`: its temporaries are poses × points
@@ -852,30 +860,33 @@ def sweep_clearances(limits: SafetyLimits, char: Characterisation, s3_R: ArrayLi
         radii.append(np.full(len(local), limits.sample.cover_radius()))
     radius = np.concatenate(radii)
     out = [np.empty(n) for _ in sweeps]
+    basis = np.stack([plane.e1, plane.e2, plane.axis])  # rows: S0 → the arm plane's (x, y, h)
+    ri, ro = keep.arm_inner_radius_m, keep.arm_outer_radius_m
     for a in range(0, n, SWEEP_CHUNK):
         sl = slice(a, min(n, a + SWEEP_CHUNK))
-        o, f = o3[sl], fo[sl]
-        pts = [o[:, None, :] + tool_s[:, None] * (f - o)[:, None, :]]  # (C, T, 3)
-        if local is not None:
-            pts.append(np.einsum("nij,pj->npi", R3[sl], local) + o[:, None, :])
-        p = np.concatenate(pts, axis=1)  # (C, P, 3)
-        q = p - plane.base
-        h = q @ plane.axis
-        x, y = q @ plane.e1, q @ plane.e2
+        # every point in the arm plane's coordinates, placed from its pose's frame taken into
+        # them (sums written out, not matrix products: a product's rounding may depend on how
+        # many rows it is given, and the result must not depend on the chunking)
+        qo = _mul3(o3[sl] - plane.base, basis.T)  # (C, 3): the S3 origin
+        qf = _mul3(fo[sl] - plane.base, basis.T)  # the flange origin
+        parts = [qo[:, None, :] + tool_s[:, None] * (qf - qo)[:, None, :]]  # (C, T, 3)
+        if local is not None:  # basis·R3 maps a sample point's S3 coordinates
+            M = _mul3(basis[None], R3[sl])  # (C, 3, 3)
+            parts.append(qo[:, None, :] + _mul3(local[None], np.swapaxes(M, -1, -2)))
+        q = np.concatenate(parts, axis=1)  # (C, P, 3)
+        x, y, h = q[..., 0], q[..., 1], q[..., 2]
+        h2 = h * h
         rho = np.hypot(x, y)
         phi = np.arctan2(y, x)
-        radial = np.maximum.reduce([keep.arm_inner_radius_m - rho,
-                                    rho - keep.arm_outer_radius_m, np.zeros_like(rho)])
-        d_inside = np.hypot(radial, h) - radius
+        radial = np.maximum(np.maximum(ri - rho, rho - ro), 0.0)
+        d_inside = np.sqrt(radial * radial + h2) - radius
         for (th0, th1, span), res in zip(angles, out, strict=True):
-            t0, t1, sp = th0[sl], th1[sl], span[sl]
-            sign = np.where(sp < 0, -1.0, 1.0)[:, None]
-            u = np.mod(sign * (phi - t0[:, None]), 2 * np.pi)
-            inside = (u <= np.abs(sp)[:, None]) | (np.abs(sp)[:, None] >= 2 * np.pi)
-            a0, e0 = plane.segment(keep, t0)
-            a1, e1 = plane.segment(keep, t1)
-            d_ends = np.minimum(_point_segment_distance(p, a0[:, None], e0[:, None]),
-                                _point_segment_distance(p, a1[:, None], e1[:, None])) - radius
+            t0, t1, sp = th0[sl, None], th1[sl, None], span[sl, None]
+            sign = np.where(sp < 0, -1.0, 1.0)
+            u = np.mod(sign * (phi - t0), 2 * np.pi)
+            inside = (u <= np.abs(sp)) | (np.abs(sp) >= 2 * np.pi)
+            ends = np.minimum(_end_distance2(x, y, t0, ri, ro), _end_distance2(x, y, t1, ri, ro))
+            d_ends = np.sqrt(ends + h2) - radius
             res[sl] = np.where(inside, d_inside, d_ends).min(axis=1)
     return [r - keep.clearance_m - plane.cone_m for r in out]
 
@@ -884,6 +895,14 @@ def sweep_clearances(limits: SafetyLimits, char: Characterisation, s3_R: ArrayLi
 OVERLAP_MAX_SAMPLES = 24
 #: rows (moves × samples) per :func:`sweep_clearance` call in :func:`overlap_clearance`
 OVERLAP_CHUNK = 2048
+
+
+def overlap_samples(travel_m: ArrayLike, clearance_m: float) -> NDArray[np.int64]:
+    """Poses sampled along a robot move whose body points travel at most ``travel_m`` (m):
+    enough for a half step of at most a quarter of ``clearance_m`` (the keep-out clearance),
+    at least the two ends, at most :data:`OVERLAP_MAX_SAMPLES`."""
+    t = np.asarray(travel_m, float)
+    return np.clip(np.ceil(t / (clearance_m / 2)) + 1, 2, OVERLAP_MAX_SAMPLES).astype(np.int64)
 
 
 def overlap_clearance(limits: SafetyLimits, char: Characterisation, R_from: ArrayLike,
@@ -897,11 +916,16 @@ def overlap_clearance(limits: SafetyLimits, char: Characterisation, R_from: Arra
     Every one of S poses sampled along the robot move is checked against the arm's whole sweep
     (:func:`sweep_clearance`), so any pairing of a robot pose with a stage angle is covered;
     between two samples a point of the sample or tool at lever r from the flange origin moves
-    at most |Δt| + r·Δθ (the step), so it is within half a step of a sampled pose's point: the
-    result is the sampled minimum less that half step, a lower bound of the true clearance. S
-    grows with the move (a half step of at most a quarter of ``keep_out.clearance_m``) up to
-    :data:`OVERLAP_MAX_SAMPLES`; a long move then gets a larger allowance and may come out not
-    clear (it runs in sequence). inf without a keep-out; -inf for a non-finite row."""
+    at most |Δt| + r·Δθ (the step), so it is within half a step of a sampled pose's point, and
+    the clearance (a least distance less radii) changes by at most that: the result is the
+    sampled minimum less that half step, a lower bound of the true clearance. Each move gets
+    its own S from its own travel (:func:`overlap_samples`: a half step of at most a quarter of
+    ``keep_out.clearance_m``, up to :data:`OVERLAP_MAX_SAMPLES`), so a short move costs a few
+    poses; a long move gets a larger allowance and may come out not clear (it runs in
+    sequence). A move that comes out not clear although its sampled minimum is not negative is
+    sampled again at the count of the longest move of the call, and keeps the larger of the
+    two bounds (both sound), so no move is refused that sampling every move at that count
+    would pass. inf without a keep-out; -inf for a non-finite row."""
     Ra = np.asarray(R_from, float).reshape(-1, 3, 3)
     Rb = np.asarray(R_to, float).reshape(-1, 3, 3)
     ta = np.asarray(t_from, float).reshape(-1, 3)
@@ -926,8 +950,30 @@ def overlap_clearance(limits: SafetyLimits, char: Characterisation, R_from: Arra
         extent = float(np.max(np.linalg.norm(limits.sample.local_points(), axis=-1)))
     lever = float(np.linalg.norm(char.tool.origin)) + extent
     travel = dist + lever * angle  # the most any body point moves over the whole move
-    S = int(np.clip(np.ceil(float(travel.max(initial=0.0)) / (keep.clearance_m / 2)) + 1, 2,
-                    OVERLAP_MAX_SAMPLES))
+    # the tool's sampling from the (rigid) tool's length: the same points for every move
+    tool_m = float(np.linalg.norm(char.tool.origin))
+    own = overlap_samples(travel, keep.clearance_m)
+    c = np.empty(len(g))
+    for S in np.unique(own):
+        rows = np.flatnonzero(own == S)
+        c[rows] = _sampled_overlap(limits, char, Ra[rows], ta[rows], rel[rows], tb[rows],
+                                   b0[rows], b1[rows], int(S), tool_m)
+    bound = c - 0.5 * travel / (own - 1)
+    longest = int(overlap_samples(travel.max(initial=0.0), keep.clearance_m))
+    again = np.flatnonzero((bound < 0) & (c >= 0) & (own < longest))
+    if len(again):
+        dense = _sampled_overlap(limits, char, Ra[again], ta[again], rel[again], tb[again],
+                                 b0[again], b1[again], longest, tool_m)
+        bound[again] = np.maximum(bound[again], dense - 0.5 * travel[again] / (longest - 1))
+    out[g] = bound
+    return out
+
+
+def _sampled_overlap(limits: SafetyLimits, char: Characterisation, Ra: Arr, ta: Arr, rel: Arr,
+                     tb: Arr, b0: Arr, b1: Arr, S: int, tool_m: float) -> Arr:
+    """The least :func:`sweep_clearance` over S poses at even fractions of each move (the
+    flange turning by ``rel`` (flange frame) and translating ``ta`` → ``tb``), each against the
+    move's whole sweep ``b0`` → ``b1``; -inf where not finite."""
     s = np.linspace(0.0, 1.0, S)
     R_s = Ra[:, None] @ so3.rotvec_to_matrix(s[None, :, None] * rel[:, None, :])
     t_s = ta[:, None] + s[None, :, None] * (tb - ta)[:, None]
@@ -940,10 +986,9 @@ def overlap_clearance(limits: SafetyLimits, char: Characterisation, R_from: Arra
     c = np.empty(len(fo))
     for a in range(0, len(fo), OVERLAP_CHUNK):
         sl = slice(a, a + OVERLAP_CHUNK)
-        c[sl] = sweep_clearance(limits, char, s3_R[sl], s3_o[sl], fo[sl], bb0[sl], bb1[sl])
-    c = np.where(np.isfinite(c), c, -np.inf).reshape(len(g), S).min(axis=1)
-    out[g] = c - 0.5 * travel / (S - 1)
-    return out
+        c[sl] = sweep_clearances(limits, char, s3_R[sl], s3_o[sl], fo[sl], [(bb0[sl], bb1[sl])],
+                                 tool_length_m=tool_m)[0]
+    return np.where(np.isfinite(c), c, -np.inf).reshape(len(Ra), S).min(axis=1)
 
 
 def check_keep_out(limits: SafetyLimits, char: Characterisation, plan: FieldPlan, i: int,

@@ -172,3 +172,40 @@ def test_follow_line_keeps_a_joints_turn_and_refuses_past_a_limit() -> None:
     far = follow_line(setup, setup.branch, R0, t0, R0, t0 + np.array([5.0, 0, 0]), q0,
                       step_rad=0.2, step_m=0.1)
     assert not far.ok and far.limit_joint is None  # out of reach, not a limit
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.sampled_from(MODELS), st.booleans())
+def test_forward_agrees_with_the_product_of_the_link_transforms(seed: int, name: str,
+                                                                 bent: bool) -> None:
+    """The column-by-column forward kinematics is the last of the 4×4 :func:`joint_frames`
+    products, for nominal and perturbed arms (α, a, d, θ offsets) and any leading shape."""
+    rng = np.random.default_rng(seed)
+    model = K.arm(name)
+    if bent:
+        model = model.perturbed(dalpha=rng.normal(0, 1e-2, 6), da=rng.normal(0, 1e-3, 6),
+                                dd=rng.normal(0, 1e-3, 6), dtheta=rng.normal(0, 1e-2, 6))
+    q = rng.uniform(-2 * math.pi, 2 * math.pi, (3, 5, 6))
+    R, p = K.forward(model, q)
+    T = K.joint_frames(model, q)[..., 6, :, :]
+    assert R.shape == (3, 5, 3, 3) and p.shape == (3, 5, 3)
+    np.testing.assert_allclose(R, T[..., :3, :3], rtol=0, atol=1e-13)
+    np.testing.assert_allclose(p, T[..., :3, 3], rtol=0, atol=1e-13)
+    R1, p1 = K.forward(model, q[0, 0])  # one joint vector
+    np.testing.assert_allclose(R1, T[0, 0, :3, :3], rtol=0, atol=1e-13)
+    np.testing.assert_allclose(p1, T[0, 0, :3, 3], rtol=0, atol=1e-13)
+
+
+def test_inverse_on_branch_fk_returns_the_poses_that_verified_it() -> None:
+    model = K.arm("UR10e")
+    q = K.random_joints(model, 200, np.random.default_rng(4), margin=1e-3)
+    R, p = K.forward(model, q)
+    b = K.branch(model, q)
+    sol, valid, Rq, pq = K.inverse_on_branch_fk(model, R, p, b, q6=q[:, 5])
+    assert valid.all()
+    Rs, ps = K.forward(model, sol)
+    np.testing.assert_array_equal(Rq, Rs)
+    np.testing.assert_array_equal(pq, ps)
+    s2, v2 = K.inverse_on_branch(model, R, p, b, q6=q[:, 5])
+    np.testing.assert_array_equal(s2, sol)
+    np.testing.assert_array_equal(v2, valid)
