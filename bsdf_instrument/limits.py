@@ -744,15 +744,35 @@ def _mul3(a: Arr, b: Arr) -> Arr:
             + a[..., :, 2, None] * b[..., None, 2, :])
 
 
-def _end_distance2(x: Arr, y: Arr, theta: Arr, inner: float, outer: float) -> Arr:
-    """Squared in-plane distance of points (x, y) (arm-plane coordinates) to the arm's segment
-    at angle ``theta`` from radius ``inner`` to ``outer``: the point's component along the arm
-    clamped to the segment, and the perpendicular one (add h² for the 3-D distance)."""
+def _arm_coordinates(x: Arr, y: Arr, theta: Arr) -> tuple[Arr, Arr]:
+    """Points (x, y) (arm-plane coordinates) along the arm direction at angle ``theta`` and
+    across it (the cross product of that direction with the point: > 0 counter-clockwise)."""
     c, s = np.cos(theta), np.sin(theta)
-    along = x * c + y * s
+    return x * c + y * s, y * c - x * s
+
+
+def _end_distance2(along: Arr, across: Arr, inner: float, outer: float) -> Arr:
+    """Squared in-plane distance of points to the arm's segment from radius ``inner`` to
+    ``outer`` at the angle their (``along``, ``across``) coordinates are taken at: the part
+    along it clamped to the segment, and the perpendicular one (add h² for the 3-D distance)."""
     off = along - np.clip(along, inner, outer)
-    perp = y * c - x * s
-    return off * off + perp * perp
+    return off * off + across * across
+
+
+def _in_sector(left0: Arr, right1: Arr, along_sum: Arr, span: Arr) -> NDArray[np.bool_]:
+    """Whether points lie in the angular sector the arm sweeps from its start direction d0
+    through ``span`` (rad, ≥ 0, in the sweep's sense) to its end direction d1, from the cross
+    products taken in the sweep's sense (``left0`` = d0 × p ≥ 0: p is on the sweep's side of
+    d0; ``right1`` = d1 × p ≤ 0: p is not past d1) and ``along_sum`` = p·(d0 + d1).
+
+    A sector of at most π is the intersection of the two half-planes (a sector of 0 or nearly
+    0 also needs p·(d0 + d1) ≥ 0, or it would take in the opposite ray: used up to π/2, where
+    the bisector is well defined); a larger one is their union (the complement of a convex
+    sector); a whole turn or more holds every point. Boundary points may fall either way by a
+    rounding: there the distance inside the sector and to that end segment are the same."""
+    convex = span <= np.pi
+    cone = (left0 >= 0) & (right1 <= 0) & ((span > np.pi / 2) | (along_sum >= 0))
+    return np.where(convex, cone, (left0 >= 0) | (right1 <= 0)) | (span >= 2 * np.pi)
 
 
 def _wrap(x: Arr) -> Arr:
@@ -859,35 +879,51 @@ def sweep_clearances(limits: SafetyLimits, char: Characterisation, s3_R: ArrayLi
         local = limits.sample.local_points()
         radii.append(np.full(len(local), limits.sample.cover_radius()))
     radius = np.concatenate(radii)
+    cut = np.flatnonzero(np.diff(radius)) + 1  # runs of points with one radius
+    runs = [(slice(int(a), int(b)), float(radius[a]))
+            for a, b in zip(np.r_[0, cut], np.r_[cut, len(radius)], strict=True)]
     out = [np.empty(n) for _ in sweeps]
     basis = np.stack([plane.e1, plane.e2, plane.axis])  # rows: S0 → the arm plane's (x, y, h)
     ri, ro = keep.arm_inner_radius_m, keep.arm_outer_radius_m
+    n_t = len(tool_s)
+    lx = None if local is None else [c if np.any(c) else None for c in local.T]  # z = 0: none
     for a in range(0, n, SWEEP_CHUNK):
         sl = slice(a, min(n, a + SWEEP_CHUNK))
-        # every point in the arm plane's coordinates, placed from its pose's frame taken into
-        # them (sums written out, not matrix products: a product's rounding may depend on how
-        # many rows it is given, and the result must not depend on the chunking)
+        # every point in the arm plane's coordinates (x, y, h), each (C, P), placed from its
+        # pose's frame taken into them (sums written out, not matrix products: a product's
+        # rounding may depend on how many rows it is given, and the result must not depend on
+        # the chunking)
         qo = _mul3(o3[sl] - plane.base, basis.T)  # (C, 3): the S3 origin
         qf = _mul3(fo[sl] - plane.base, basis.T)  # the flange origin
-        parts = [qo[:, None, :] + tool_s[:, None] * (qf - qo)[:, None, :]]  # (C, T, 3)
-        if local is not None:  # basis·R3 maps a sample point's S3 coordinates
-            M = _mul3(basis[None], R3[sl])  # (C, 3, 3)
-            parts.append(qo[:, None, :] + _mul3(local[None], np.swapaxes(M, -1, -2)))
-        q = np.concatenate(parts, axis=1)  # (C, P, 3)
-        x, y, h = q[..., 0], q[..., 1], q[..., 2]
+        M = None if lx is None else _mul3(basis[None], R3[sl])  # (C, 3, 3): S3 → plane axes
+        xyh = []
+        for i in range(3):
+            c = np.empty((sl.stop - sl.start, len(radius)))
+            c[:, :n_t] = qo[:, i, None] + tool_s * (qf - qo)[:, i, None]
+            if M is not None and lx is not None:
+                pts = qo[:, i, None]
+                for j, lj in enumerate(lx):
+                    if lj is not None:
+                        pts = pts + M[:, i, j, None] * lj
+                c[:, n_t:] = pts
+            xyh.append(c)
+        x, y, h = xyh
         h2 = h * h
-        rho = np.hypot(x, y)
-        phi = np.arctan2(y, x)
-        radial = np.maximum(np.maximum(ri - rho, rho - ro), 0.0)
-        d_inside = np.sqrt(radial * radial + h2) - radius
+        rho = np.sqrt(x * x + y * y)
+        radial = rho - np.clip(rho, ri, ro)  # how far outside the radii (signed)
+        inside2 = radial * radial + h2  # squared distance to the sector, inside its angles
         for (th0, th1, span), res in zip(angles, out, strict=True):
-            t0, t1, sp = th0[sl, None], th1[sl, None], span[sl, None]
+            sp = span[sl, None]
             sign = np.where(sp < 0, -1.0, 1.0)
-            u = np.mod(sign * (phi - t0), 2 * np.pi)
-            inside = (u <= np.abs(sp)) | (np.abs(sp) >= 2 * np.pi)
-            ends = np.minimum(_end_distance2(x, y, t0, ri, ro), _end_distance2(x, y, t1, ri, ro))
-            d_ends = np.sqrt(ends + h2) - radius
-            res[sl] = np.where(inside, d_inside, d_ends).min(axis=1)
+            along0, perp0 = _arm_coordinates(x, y, th0[sl, None])
+            along1, perp1 = _arm_coordinates(x, y, th1[sl, None])
+            inside = _in_sector(sign * perp0, sign * perp1, along0 + along1, np.abs(sp))
+            ends = np.minimum(_end_distance2(along0, perp0, ri, ro),
+                              _end_distance2(along1, perp1, ri, ro))
+            d2 = np.where(inside, inside2, ends + h2)
+            # min over points of (distance − radius): per run of points of one radius, the
+            # root of the least square less that radius (√ is monotonic: the same minimum)
+            res[sl] = np.min([np.sqrt(d2[:, run].min(axis=1)) - r for run, r in runs], axis=0)
     return [r - keep.clearance_m - plane.cone_m for r in out]
 
 

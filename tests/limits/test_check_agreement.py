@@ -20,6 +20,7 @@ from bsdf_instrument.dryrun import nominal_characterisation
 from bsdf_instrument.limits import (
     SafetyLimits,
     _ArmPlane,
+    _in_sector,
     _wrap,
     arm_direction,
     overlap_clearance,
@@ -223,3 +224,43 @@ def _uniform_overlap(limits, char, Ra, ta, Rb, tb, b0, b1):
                             fo, np.full(S, b0[k]), np.full(S, b1[k]))
         out.append(c.min() - 0.5 * travel[k] / (S - 1))
     return np.array(out)
+
+
+def test_the_sweep_agrees_at_the_sector_test_s_edge_spans() -> None:
+    """Spans where the sector test changes form (0, π/2, π, 2π and beyond, either sense)."""
+    R3, o3, fo, b0, _ = _poses(11, 64)
+    eps = 1e-9
+    for d in (0.0, eps, math.pi / 2 - eps, math.pi / 2, math.pi / 2 + eps, math.pi - eps,
+              math.pi, math.pi + eps, 2 * math.pi - eps, 2 * math.pi, 3 * math.pi):
+        for sense in (1.0, -1.0):
+            b1 = b0 + sense * d
+            got = sweep_clearance(LIMITS, CHAR, R3, o3, fo, b0, b1)
+            ref = _reference_sweep(LIMITS, CHAR, R3, o3, fo, b0, b1)
+            np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12, err_msg=f"{d} {sense}")
+
+
+def test_the_sector_test_is_the_angular_definition() -> None:
+    """Points at every 1° against sectors from every start, of spans 0..400°, either sense:
+    inside exactly when the angle from the start, in the sweep's sense, is at most the span
+    (points within 1e-9 rad of an edge left out: a rounding decides those); a sector of zero
+    span does not take in the opposite ray."""
+    phi = np.radians(np.arange(0.0, 360.0, 1.0)) + 0.25e-3
+    x, y = np.cos(phi), np.sin(phi)
+    for start in np.radians([0.0, 37.0, 180.0, 300.5]):
+        for span_deg in (0, 10, 89, 90, 91, 179, 180, 181, 270, 359, 360, 400):
+            for sense in (1.0, -1.0):
+                span = math.radians(span_deg)
+                end = start + sense * span
+                along0, perp0 = x * math.cos(start) + y * math.sin(start), \
+                    y * math.cos(start) - x * math.sin(start)
+                along1, perp1 = x * math.cos(end) + y * math.sin(end), \
+                    y * math.cos(end) - x * math.sin(end)
+                got = _in_sector(sense * perp0, sense * perp1, along0 + along1,
+                                 np.full_like(x, span))
+                u = np.mod(sense * (phi - start), 2 * np.pi)
+                want = (u <= span) | (span >= 2 * np.pi)
+                edge = (np.minimum(u, 2 * np.pi - u) < 1e-9) | (np.abs(u - span) < 1e-9)
+                assert np.array_equal(got[~edge], want[~edge]), (start, span_deg, sense)
+    # the degenerate sector (zero span) exactly on its ray, and on the opposite ray
+    zero = np.zeros(2)
+    assert _in_sector(zero, zero, np.array([1.0, -1.0]), zero).tolist() == [True, False]
