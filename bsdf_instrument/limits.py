@@ -927,18 +927,30 @@ def sweep_clearances(limits: SafetyLimits, char: Characterisation, s3_R: ArrayLi
     return [r - keep.clearance_m - plane.cone_m for r in out]
 
 
-#: most poses sampled along one robot move by :func:`overlap_clearance`
+#: most halvings of a robot move's sampling step in :func:`overlap_clearance` (2⁵ + 1 = 33 poses)
+OVERLAP_MAX_LEVEL = 5
+#: the fixed sampling the overlap check was first written with, kept as its last resort: the
+#: count for the longest move of the call, a half step of at most a quarter of the keep-out
+#: clearance, at most this many poses
 OVERLAP_MAX_SAMPLES = 24
 #: rows (moves × samples) per :func:`sweep_clearance` call in :func:`overlap_clearance`
 OVERLAP_CHUNK = 2048
 
 
 def overlap_samples(travel_m: ArrayLike, clearance_m: float) -> NDArray[np.int64]:
-    """Poses sampled along a robot move whose body points travel at most ``travel_m`` (m):
-    enough for a half step of at most a quarter of ``clearance_m`` (the keep-out clearance),
-    at least the two ends, at most :data:`OVERLAP_MAX_SAMPLES`."""
+    """Poses sampled along a robot move whose body points travel at most ``travel_m`` (m) by
+    the fixed rule: a half step of at most a quarter of ``clearance_m`` (the keep-out
+    clearance), at least the two ends, at most :data:`OVERLAP_MAX_SAMPLES`."""
     t = np.asarray(travel_m, float)
     return np.clip(np.ceil(t / (clearance_m / 2)) + 1, 2, OVERLAP_MAX_SAMPLES).astype(np.int64)
+
+
+def overlap_fractions(level: int) -> Arr:
+    """The fractions of a move first sampled at halving ``level`` of :func:`overlap_clearance`:
+    its two ends at level 0, then the odd multiples of 2^-level."""
+    if level == 0:
+        return np.array([0.0, 1.0])
+    return np.arange(1, 2**level, 2) / 2**level
 
 
 def overlap_clearance(limits: SafetyLimits, char: Characterisation, R_from: ArrayLike,
@@ -949,19 +961,20 @@ def overlap_clearance(limits: SafetyLimits, char: Characterisation, R_from: Arra
     at a steady rate) from (``R_from``, ``t_from``) to (``R_to``, ``t_to``) in S1 while the
     detector arm sweeps from ``beta_from`` to ``beta_to``, whatever their relative timing.
 
-    Every one of S poses sampled along the robot move is checked against the arm's whole sweep
+    Every pose sampled along the robot move is checked against the arm's whole sweep
     (:func:`sweep_clearance`), so any pairing of a robot pose with a stage angle is covered;
     between two samples a point of the sample or tool at lever r from the flange origin moves
     at most |Δt| + r·Δθ (the step), so it is within half a step of a sampled pose's point, and
-    the clearance (a least distance less radii) changes by at most that: the result is the
-    sampled minimum less that half step, a lower bound of the true clearance. Each move gets
-    its own S from its own travel (:func:`overlap_samples`: a half step of at most a quarter of
-    ``keep_out.clearance_m``, up to :data:`OVERLAP_MAX_SAMPLES`), so a short move costs a few
-    poses; a long move gets a larger allowance and may come out not clear (it runs in
-    sequence). A move that comes out not clear although its sampled minimum is not negative is
-    sampled again at the count of the longest move of the call, and keeps the larger of the
-    two bounds (both sound), so no move is refused that sampling every move at that count
-    would pass. inf without a keep-out; -inf for a non-finite row."""
+    the clearance (a least distance less radii) changes by at most that: a move sampled at
+    fractions 2^-L apart has the bound (sampled minimum) − travel·2^-(L+1), a lower bound of the
+    true clearance. Each move is sampled at its ends first, and its step halved (the new
+    samples between the old) while its bound is negative and every sample so far is clear, up
+    to :data:`OVERLAP_MAX_LEVEL` halvings: a short or well-clear move costs its two ends, a
+    sample that collides stops at once. A move still not clear although its samples are is
+    sampled once more at the fixed count of the longest move of the call
+    (:func:`overlap_samples`, the check as first written) and keeps the larger of the two
+    bounds (both sound), so it passes whenever that sampling passes it. A long move may come
+    out not clear (it runs in sequence). inf without a keep-out; -inf for a non-finite row."""
     Ra = np.asarray(R_from, float).reshape(-1, 3, 3)
     Rb = np.asarray(R_to, float).reshape(-1, 3, 3)
     ta = np.asarray(t_from, float).reshape(-1, 3)
@@ -988,29 +1001,34 @@ def overlap_clearance(limits: SafetyLimits, char: Characterisation, R_from: Arra
     travel = dist + lever * angle  # the most any body point moves over the whole move
     # the tool's sampling from the (rigid) tool's length: the same points for every move
     tool_m = float(np.linalg.norm(char.tool.origin))
-    own = overlap_samples(travel, keep.clearance_m)
-    c = np.empty(len(g))
-    for S in np.unique(own):
-        rows = np.flatnonzero(own == S)
-        c[rows] = _sampled_overlap(limits, char, Ra[rows], ta[rows], rel[rows], tb[rows],
-                                   b0[rows], b1[rows], int(S), tool_m)
-    bound = c - 0.5 * travel / (own - 1)
-    longest = int(overlap_samples(travel.max(initial=0.0), keep.clearance_m))
-    again = np.flatnonzero((bound < 0) & (c >= 0) & (own < longest))
-    if len(again):
-        dense = _sampled_overlap(limits, char, Ra[again], ta[again], rel[again], tb[again],
-                                 b0[again], b1[again], longest, tool_m)
-        bound[again] = np.maximum(bound[again], dense - 0.5 * travel[again] / (longest - 1))
+
+    def sampled(rows: NDArray[np.int64], s: Arr) -> Arr:
+        return _sampled_overlap(limits, char, Ra[rows], ta[rows], rel[rows], tb[rows],
+                                b0[rows], b1[rows], s, tool_m)
+
+    least = np.full(len(g), np.inf)  # the least sampled clearance of each move so far
+    bound = np.full(len(g), -np.inf)
+    active = np.arange(len(g))
+    for level in range(OVERLAP_MAX_LEVEL + 1):
+        least[active] = np.minimum(least[active], sampled(active, overlap_fractions(level)))
+        bound[active] = least[active] - travel[active] / 2 ** (level + 1)
+        active = active[(bound[active] < 0) & (least[active] >= 0)]
+        if not len(active):
+            break
+    if len(active):  # the fixed sampling as first written, the last resort
+        S = int(overlap_samples(travel.max(initial=0.0), keep.clearance_m))
+        fixed = sampled(active, np.linspace(0.0, 1.0, S)) - 0.5 * travel[active] / (S - 1)
+        bound[active] = np.maximum(bound[active], fixed)
     out[g] = bound
     return out
 
 
 def _sampled_overlap(limits: SafetyLimits, char: Characterisation, Ra: Arr, ta: Arr, rel: Arr,
-                     tb: Arr, b0: Arr, b1: Arr, S: int, tool_m: float) -> Arr:
-    """The least :func:`sweep_clearance` over S poses at even fractions of each move (the
+                     tb: Arr, b0: Arr, b1: Arr, s: Arr, tool_m: float) -> Arr:
+    """The least :func:`sweep_clearance` over the poses at fractions ``s`` of each move (the
     flange turning by ``rel`` (flange frame) and translating ``ta`` → ``tb``), each against the
     move's whole sweep ``b0`` → ``b1``; -inf where not finite."""
-    s = np.linspace(0.0, 1.0, S)
+    S = len(s)
     R_s = Ra[:, None] @ so3.rotvec_to_matrix(s[None, :, None] * rel[:, None, :])
     t_s = ta[:, None] + s[None, :, None] * (tb - ta)[:, None]
     R1, o1 = char.s1_in_s0.rotation, char.s1_in_s0.origin

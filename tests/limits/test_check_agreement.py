@@ -18,12 +18,14 @@ from scipy.spatial.transform import Rotation
 from bsdf_instrument import so3
 from bsdf_instrument.dryrun import nominal_characterisation
 from bsdf_instrument.limits import (
+    OVERLAP_MAX_LEVEL,
     SafetyLimits,
     _ArmPlane,
     _in_sector,
     _wrap,
     arm_direction,
     overlap_clearance,
+    overlap_fractions,
     overlap_samples,
     sweep_clearance,
 )
@@ -149,44 +151,46 @@ def test_overlap_clearance_is_a_lower_bound_of_a_dense_sampling(seed: int, scale
 
 
 def test_a_collision_between_two_samples_of_a_move_is_still_refused() -> None:
-    """A short translation of the flange past the arm: the check samples it at its two ends
-    only (its travel is under half the keep-out clearance), both clear, while the flange's
-    ball grazes the arm half-way. The half-step allowance refuses it."""
+    """A short translation of the flange past the arm whose flange ball grazes the arm a third
+    of the way along: every pose the check samples (the ends, the halvings down to 2^-5, the
+    fixed count) is clear, the pose between them is not. The half-step allowance refuses it."""
     keep = LIMITS.keep_out
     tool_only = SafetyLimits(keep_out=keep)
     R1, o1 = CHAR.s1_in_s0.rotation, CHAR.s1_in_s0.origin
     b = np.radians(90.0)  # the arm along −y of S0, radii 0.1..0.8 m, in the plane z = 0
     reach = keep.flange_radius_m + keep.clearance_m  # the flange ball's keep-out radius
-    z = reach - 1e-4  # the flange passes over the arm's line at x = 0, 0.1 mm too close
+    z = reach - 5e-8  # over the arm's line, 50 nm too close
     length = 0.4 * keep.clearance_m
-    fa, fb = np.array([-length / 2, -0.5, z]), np.array([length / 2, -0.5, z])  # S0
+    fa, fb = (np.array([x, -0.5, z]) for x in (-length / 3, 2 * length / 3))  # S0; x = 0 at 1/3
     ta, tb = R1.T @ (fa - o1), R1.T @ (fb - o1)
     I3 = np.eye(3)[None]
-    assert overlap_samples(length + 0.0, keep.clearance_m) == 2  # the ends only
 
-    def held(fo):  # the held-pose clearance with the flange at fo (S0)
-        R2 = R1 @ np.eye(3)
-        return sweep_clearance(tool_only, CHAR, R2 @ CHAR.tool.rotation,
-                               fo + R2 @ CHAR.tool.origin, fo, b, b)[0]
+    def held(s):  # the held-pose clearance at fraction s of the move
+        fo = fa + s * (fb - fa)
+        return sweep_clearance(tool_only, CHAR, R1 @ CHAR.tool.rotation,
+                               fo + R1 @ CHAR.tool.origin, fo, b, b)[0]
 
-    assert held(fa) > 0 and held(fb) > 0  # every sampled pose is clear
-    assert held(0.5 * (fa + fb)) < 0  # the pose between them is not
+    fractions = np.concatenate([overlap_fractions(k) for k in range(OVERLAP_MAX_LEVEL + 1)]
+                               + [np.linspace(0, 1, overlap_samples(length, keep.clearance_m))])
+    assert all(held(s) > 0 for s in fractions)  # every sampled pose is clear
+    assert held(1 / 3) < 0  # the pose between them is not
     got = overlap_clearance(tool_only, CHAR, I3, ta[None], I3, tb[None], b, b)[0]
-    dense = _dense_overlap(tool_only, CHAR, I3, ta[None], I3, tb[None], [b], [b])[0]
+    dense = _dense_overlap(tool_only, CHAR, I3, ta[None], I3, tb[None], [b], [b], 3001)[0]
     assert dense < 0
     assert got < 0  # refused: the robot and the stage move in sequence
     assert got <= dense
 
 
 def test_a_short_move_next_to_a_long_one_is_not_refused_for_its_coarser_sampling() -> None:
-    """Each move has its own sample count; one whose own bound fails while its samples are
-    clear is sampled again at the longest move's count, so it passes whenever sampling every
-    move at that count (the check as first written) passes it."""
+    """Each move is sampled by its own need (its ends first, halving the step while its bound
+    fails and its samples are clear); one still failing with clear samples is sampled again at
+    the longest move's count, so it passes whenever sampling every move at that count (the
+    check as first written) passes it."""
     Ra, ta, Rb, tb, b0, b1 = _moves(5, 40, 0.05)
     Ra[0], Rb[0] = np.eye(3), np.eye(3)
     ta[0], tb[0] = [0.0, 0.8, 0.6], [0.4, 0.8, 0.6]  # the long move sets the count
-    # a short move over the arm (β = 90°) clear by 1 mm: less than its own two-sample
-    # allowance, more than the longest count's
+    # a short move over the arm (β = 90°) clear by 1 mm: less than its two ends' allowance,
+    # more than the longest count's
     keep = LIMITS.keep_out
     R1, o1 = CHAR.s1_in_s0.rotation, CHAR.s1_in_s0.origin
     z, half = keep.flange_radius_m + keep.clearance_m + 1e-3, 0.2 * keep.clearance_m
