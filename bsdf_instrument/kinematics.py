@@ -216,8 +216,10 @@ def forward(model: ArmModel, q: ArrayLike) -> tuple[Arr, Arr]:
 
     The product of :func:`link_transforms` (the last of :func:`joint_frames`), composed column
     by column: link i turns the frame's x, y columns by θ_i about its z, moves the origin by
-    d_i along z and a_i along the new x, then turns y, z by α_i about x — no 4×4 products, a
-    few times faster (the safety checks solve and verify ~10⁶ poses on a large run)."""
+    d_i along z and a_i along the new x, then turns y, z by α_i about x: no 4×4 products and
+    no array of every frame (the safety checks verify ~10⁶ IK solutions on a large run; inside
+    the joint-path check it took 0.2 s of CPU for 50 000 moves × 8 samples, the 4×4 products
+    1.8 s)."""
     q = np.asarray(q, float)
     th = q + np.asarray(model.theta_offset)
     ct, st = np.cos(th), np.sin(th)
