@@ -737,10 +737,42 @@ def arm_direction(char: Characterisation, beta: ArrayLike) -> Arr:
     return _rotate_about(axis, table.v_observation[j], b - table.beta[j])
 
 
-def _point_segment_distance(p: Arr, a: Arr, b: Arr) -> Arr:
-    ab = b - a
-    t = np.clip(np.sum((p - a) * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-300), 0.0, 1.0)
-    return np.linalg.norm(p - (a + t[..., None] * ab), axis=-1)
+def _mul3(a: Arr, b: Arr) -> Arr:
+    """The matrix product ``a @ b`` of (..., n, 3) and (..., 3, m), as three element-wise
+    products summed in order: each element rounded the same whatever the leading shape."""
+    return (a[..., :, 0, None] * b[..., None, 0, :] + a[..., :, 1, None] * b[..., None, 1, :]
+            + a[..., :, 2, None] * b[..., None, 2, :])
+
+
+def _arm_coordinates(x: Arr, y: Arr, theta: Arr) -> tuple[Arr, Arr]:
+    """Points (x, y) (arm-plane coordinates) along the arm direction at angle ``theta`` and
+    across it (the cross product of that direction with the point: > 0 counter-clockwise)."""
+    c, s = np.cos(theta), np.sin(theta)
+    return x * c + y * s, y * c - x * s
+
+
+def _end_distance2(along: Arr, across: Arr, inner: float, outer: float) -> Arr:
+    """Squared in-plane distance of points to the arm's segment from radius ``inner`` to
+    ``outer`` at the angle their (``along``, ``across``) coordinates are taken at: the part
+    along it clamped to the segment, and the perpendicular one (add h² for the 3-D distance)."""
+    off = along - np.clip(along, inner, outer)
+    return off * off + across * across
+
+
+def _in_sector(left0: Arr, right1: Arr, along_sum: Arr, span: Arr) -> NDArray[np.bool_]:
+    """Whether points lie in the angular sector the arm sweeps from its start direction d0
+    through ``span`` (rad, ≥ 0, in the sweep's sense) to its end direction d1, from the cross
+    products taken in the sweep's sense (``left0`` = d0 × p ≥ 0: p is on the sweep's side of
+    d0; ``right1`` = d1 × p ≤ 0: p is not past d1) and ``along_sum`` = p·(d0 + d1).
+
+    A sector of at most π is the intersection of the two half-planes (a sector of 0 or nearly
+    0 also needs p·(d0 + d1) ≥ 0, or it would take in the opposite ray: used up to π/2, where
+    the bisector is well defined); a larger one is their union (the complement of a convex
+    sector); a whole turn or more holds every point. Boundary points may fall either way by a
+    rounding: there the distance inside the sector and to that end segment are the same."""
+    convex = span <= np.pi
+    cone = (left0 >= 0) & (right1 <= 0) & ((span > np.pi / 2) | (along_sum >= 0))
+    return np.where(convex, cone, (left0 >= 0) | (right1 <= 0)) | (span >= 2 * np.pi)
 
 
 def _wrap(x: Arr) -> Arr:
@@ -775,10 +807,6 @@ class _ArmPlane:
 
     def angle(self, v: Arr) -> Arr:
         return np.arctan2(v @ self.e2, v @ self.e1)
-
-    def segment(self, keep: KeepOut, theta: Arr) -> tuple[Arr, Arr]:
-        d = np.cos(theta)[..., None] * self.e1 + np.sin(theta)[..., None] * self.e2
-        return self.base + keep.arm_inner_radius_m * d, self.base + keep.arm_outer_radius_m * d
 
 
 #: poses per vectorised chunk of :func:`sweep_clearance`: its temporaries are poses × points
@@ -851,39 +879,78 @@ def sweep_clearances(limits: SafetyLimits, char: Characterisation, s3_R: ArrayLi
         local = limits.sample.local_points()
         radii.append(np.full(len(local), limits.sample.cover_radius()))
     radius = np.concatenate(radii)
+    cut = np.flatnonzero(np.diff(radius)) + 1  # runs of points with one radius
+    runs = [(slice(int(a), int(b)), float(radius[a]))
+            for a, b in zip(np.r_[0, cut], np.r_[cut, len(radius)], strict=True)]
     out = [np.empty(n) for _ in sweeps]
+    basis = np.stack([plane.e1, plane.e2, plane.axis])  # rows: S0 → the arm plane's (x, y, h)
+    ri, ro = keep.arm_inner_radius_m, keep.arm_outer_radius_m
+    n_t = len(tool_s)
+    lx = None if local is None else [c if np.any(c) else None for c in local.T]  # z = 0: none
     for a in range(0, n, SWEEP_CHUNK):
         sl = slice(a, min(n, a + SWEEP_CHUNK))
-        o, f = o3[sl], fo[sl]
-        pts = [o[:, None, :] + tool_s[:, None] * (f - o)[:, None, :]]  # (C, T, 3)
-        if local is not None:
-            pts.append(np.einsum("nij,pj->npi", R3[sl], local) + o[:, None, :])
-        p = np.concatenate(pts, axis=1)  # (C, P, 3)
-        q = p - plane.base
-        h = q @ plane.axis
-        x, y = q @ plane.e1, q @ plane.e2
-        rho = np.hypot(x, y)
-        phi = np.arctan2(y, x)
-        radial = np.maximum.reduce([keep.arm_inner_radius_m - rho,
-                                    rho - keep.arm_outer_radius_m, np.zeros_like(rho)])
-        d_inside = np.hypot(radial, h) - radius
+        # every point in the arm plane's coordinates (x, y, h), each (C, P), placed from its
+        # pose's frame taken into them (sums written out, not matrix products: a product's
+        # rounding may depend on how many rows it is given, and the result must not depend on
+        # the chunking)
+        qo = _mul3(o3[sl] - plane.base, basis.T)  # (C, 3): the S3 origin
+        qf = _mul3(fo[sl] - plane.base, basis.T)  # the flange origin
+        M = None if lx is None else _mul3(basis[None], R3[sl])  # (C, 3, 3): S3 → plane axes
+        xyh = []
+        for i in range(3):
+            c = np.empty((sl.stop - sl.start, len(radius)))
+            c[:, :n_t] = qo[:, i, None] + tool_s * (qf - qo)[:, i, None]
+            if M is not None and lx is not None:
+                pts = qo[:, i, None]
+                for j, lj in enumerate(lx):
+                    if lj is not None:
+                        pts = pts + M[:, i, j, None] * lj
+                c[:, n_t:] = pts
+            xyh.append(c)
+        x, y, h = xyh
+        h2 = h * h
+        rho = np.sqrt(x * x + y * y)
+        radial = rho - np.clip(rho, ri, ro)  # how far outside the radii (signed)
+        inside2 = radial * radial + h2  # squared distance to the sector, inside its angles
         for (th0, th1, span), res in zip(angles, out, strict=True):
-            t0, t1, sp = th0[sl], th1[sl], span[sl]
-            sign = np.where(sp < 0, -1.0, 1.0)[:, None]
-            u = np.mod(sign * (phi - t0[:, None]), 2 * np.pi)
-            inside = (u <= np.abs(sp)[:, None]) | (np.abs(sp)[:, None] >= 2 * np.pi)
-            a0, e0 = plane.segment(keep, t0)
-            a1, e1 = plane.segment(keep, t1)
-            d_ends = np.minimum(_point_segment_distance(p, a0[:, None], e0[:, None]),
-                                _point_segment_distance(p, a1[:, None], e1[:, None])) - radius
-            res[sl] = np.where(inside, d_inside, d_ends).min(axis=1)
+            sp = span[sl, None]
+            sign = np.where(sp < 0, -1.0, 1.0)
+            along0, perp0 = _arm_coordinates(x, y, th0[sl, None])
+            along1, perp1 = _arm_coordinates(x, y, th1[sl, None])
+            inside = _in_sector(sign * perp0, sign * perp1, along0 + along1, np.abs(sp))
+            ends = np.minimum(_end_distance2(along0, perp0, ri, ro),
+                              _end_distance2(along1, perp1, ri, ro))
+            d2 = np.where(inside, inside2, ends + h2)
+            # min over points of (distance − radius): per run of points of one radius, the
+            # root of the least square less that radius (√ is monotonic: the same minimum)
+            res[sl] = np.min([np.sqrt(d2[:, run].min(axis=1)) - r for run, r in runs], axis=0)
     return [r - keep.clearance_m - plane.cone_m for r in out]
 
 
-#: most poses sampled along one robot move by :func:`overlap_clearance`
+#: most halvings of a robot move's sampling step in :func:`overlap_clearance` (2⁵ + 1 = 33 poses)
+OVERLAP_MAX_LEVEL = 5
+#: the fixed sampling the overlap check was first written with, kept as its last resort: the
+#: count for the longest move of the call, a half step of at most a quarter of the keep-out
+#: clearance, at most this many poses
 OVERLAP_MAX_SAMPLES = 24
 #: rows (moves × samples) per :func:`sweep_clearance` call in :func:`overlap_clearance`
 OVERLAP_CHUNK = 2048
+
+
+def overlap_samples(travel_m: ArrayLike, clearance_m: float) -> NDArray[np.int64]:
+    """Poses sampled along a robot move whose body points travel at most ``travel_m`` (m) by
+    the fixed rule: a half step of at most a quarter of ``clearance_m`` (the keep-out
+    clearance), at least the two ends, at most :data:`OVERLAP_MAX_SAMPLES`."""
+    t = np.asarray(travel_m, float)
+    return np.clip(np.ceil(t / (clearance_m / 2)) + 1, 2, OVERLAP_MAX_SAMPLES).astype(np.int64)
+
+
+def overlap_fractions(level: int) -> Arr:
+    """The fractions of a move first sampled at halving ``level`` of :func:`overlap_clearance`:
+    its two ends at level 0, then the odd multiples of 2^-level."""
+    if level == 0:
+        return np.array([0.0, 1.0])
+    return np.arange(1, 2**level, 2) / 2**level
 
 
 def overlap_clearance(limits: SafetyLimits, char: Characterisation, R_from: ArrayLike,
@@ -894,14 +961,20 @@ def overlap_clearance(limits: SafetyLimits, char: Characterisation, R_from: Arra
     at a steady rate) from (``R_from``, ``t_from``) to (``R_to``, ``t_to``) in S1 while the
     detector arm sweeps from ``beta_from`` to ``beta_to``, whatever their relative timing.
 
-    Every one of S poses sampled along the robot move is checked against the arm's whole sweep
+    Every pose sampled along the robot move is checked against the arm's whole sweep
     (:func:`sweep_clearance`), so any pairing of a robot pose with a stage angle is covered;
     between two samples a point of the sample or tool at lever r from the flange origin moves
-    at most |Δt| + r·Δθ (the step), so it is within half a step of a sampled pose's point: the
-    result is the sampled minimum less that half step, a lower bound of the true clearance. S
-    grows with the move (a half step of at most a quarter of ``keep_out.clearance_m``) up to
-    :data:`OVERLAP_MAX_SAMPLES`; a long move then gets a larger allowance and may come out not
-    clear (it runs in sequence). inf without a keep-out; -inf for a non-finite row."""
+    at most |Δt| + r·Δθ (the step), so it is within half a step of a sampled pose's point, and
+    the clearance (a least distance less radii) changes by at most that: a move sampled at
+    fractions 2^-L apart has the bound (sampled minimum) − travel·2^-(L+1), a lower bound of the
+    true clearance. Each move is sampled at its ends first, and its step halved (the new
+    samples between the old) while its bound is negative and every sample so far is clear, up
+    to :data:`OVERLAP_MAX_LEVEL` halvings: a short or well-clear move costs its two ends, a
+    sample that collides stops at once. A move still not clear although its samples are is
+    sampled once more at the fixed count of the longest move of the call
+    (:func:`overlap_samples`, the check as first written) and keeps the larger of the two
+    bounds (both sound), so it passes whenever that sampling passes it. A long move may come
+    out not clear (it runs in sequence). inf without a keep-out; -inf for a non-finite row."""
     Ra = np.asarray(R_from, float).reshape(-1, 3, 3)
     Rb = np.asarray(R_to, float).reshape(-1, 3, 3)
     ta = np.asarray(t_from, float).reshape(-1, 3)
@@ -926,9 +999,36 @@ def overlap_clearance(limits: SafetyLimits, char: Characterisation, R_from: Arra
         extent = float(np.max(np.linalg.norm(limits.sample.local_points(), axis=-1)))
     lever = float(np.linalg.norm(char.tool.origin)) + extent
     travel = dist + lever * angle  # the most any body point moves over the whole move
-    S = int(np.clip(np.ceil(float(travel.max(initial=0.0)) / (keep.clearance_m / 2)) + 1, 2,
-                    OVERLAP_MAX_SAMPLES))
-    s = np.linspace(0.0, 1.0, S)
+    # the tool's sampling from the (rigid) tool's length: the same points for every move
+    tool_m = float(np.linalg.norm(char.tool.origin))
+
+    def sampled(rows: NDArray[np.int64], s: Arr) -> Arr:
+        return _sampled_overlap(limits, char, Ra[rows], ta[rows], rel[rows], tb[rows],
+                                b0[rows], b1[rows], s, tool_m)
+
+    least = np.full(len(g), np.inf)  # the least sampled clearance of each move so far
+    bound = np.full(len(g), -np.inf)
+    active = np.arange(len(g))
+    for level in range(OVERLAP_MAX_LEVEL + 1):
+        least[active] = np.minimum(least[active], sampled(active, overlap_fractions(level)))
+        bound[active] = least[active] - travel[active] / 2 ** (level + 1)
+        active = active[(bound[active] < 0) & (least[active] >= 0)]
+        if not len(active):
+            break
+    if len(active):  # the fixed sampling as first written, the last resort
+        S = int(overlap_samples(travel.max(initial=0.0), keep.clearance_m))
+        fixed = sampled(active, np.linspace(0.0, 1.0, S)) - 0.5 * travel[active] / (S - 1)
+        bound[active] = np.maximum(bound[active], fixed)
+    out[g] = bound
+    return out
+
+
+def _sampled_overlap(limits: SafetyLimits, char: Characterisation, Ra: Arr, ta: Arr, rel: Arr,
+                     tb: Arr, b0: Arr, b1: Arr, s: Arr, tool_m: float) -> Arr:
+    """The least :func:`sweep_clearance` over the poses at fractions ``s`` of each move (the
+    flange turning by ``rel`` (flange frame) and translating ``ta`` → ``tb``), each against the
+    move's whole sweep ``b0`` → ``b1``; -inf where not finite."""
+    S = len(s)
     R_s = Ra[:, None] @ so3.rotvec_to_matrix(s[None, :, None] * rel[:, None, :])
     t_s = ta[:, None] + s[None, :, None] * (tb - ta)[:, None]
     R1, o1 = char.s1_in_s0.rotation, char.s1_in_s0.origin
@@ -940,10 +1040,9 @@ def overlap_clearance(limits: SafetyLimits, char: Characterisation, R_from: Arra
     c = np.empty(len(fo))
     for a in range(0, len(fo), OVERLAP_CHUNK):
         sl = slice(a, a + OVERLAP_CHUNK)
-        c[sl] = sweep_clearance(limits, char, s3_R[sl], s3_o[sl], fo[sl], bb0[sl], bb1[sl])
-    c = np.where(np.isfinite(c), c, -np.inf).reshape(len(g), S).min(axis=1)
-    out[g] = c - 0.5 * travel / (S - 1)
-    return out
+        c[sl] = sweep_clearances(limits, char, s3_R[sl], s3_o[sl], fo[sl], [(bb0[sl], bb1[sl])],
+                                 tool_length_m=tool_m)[0]
+    return np.where(np.isfinite(c), c, -np.inf).reshape(len(Ra), S).min(axis=1)
 
 
 def check_keep_out(limits: SafetyLimits, char: Characterisation, plan: FieldPlan, i: int,
