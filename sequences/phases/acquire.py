@@ -49,7 +49,12 @@ from typing import Any
 import numpy as np
 
 from bsdf_instrument.bsdf import bsdf_uncertainty
-from bsdf_instrument.compensation import distance_rate, field_keys
+from bsdf_instrument.compensation import (
+    distance_rate,
+    field_keys,
+    pose_reach,
+    variance_coefficients,
+)
 from bsdf_instrument.error_model import (
     angle_error,
     characterisation_error,
@@ -218,26 +223,54 @@ def angle_error_rad(ctx: RunContext, table: Any) -> tuple[float, float, float]:
 
 
 def neighbour_error_rad(table: Any, fields: np.ndarray, method: str = "nearest",
-                        floor_rad: float = 0.0) -> tuple[np.ndarray, float]:
-    """Extra orientation error (1σ per S0 component) of a field that was not calibrated: the
-    rate at which the lookup's error grows with the key distance to the nearest calibrated
-    field, from leaving each calibrated field out in turn and looking it up from the others
-    with the phase's ``method`` (:meth:`CompensationTable.leave_one_out`,
-    :func:`bsdf_instrument.compensation.distance_rate`, ``floor_rad`` a calibrated
-    correction's own error per component), times that distance. Returns
-    (per-field error rad, rate rad per unit key distance); zeros without two fields.
+                        floor_rad: float = 0.0, *, rotations: np.ndarray | None = None,
+                        table_rotations: np.ndarray | None = None
+                        ) -> tuple[np.ndarray, float]:
+    """Extra orientation error (1σ per S0 component) of a field that was not calibrated, from
+    leaving each calibrated field out in turn and looking it up from the others with the
+    phase's ``method`` (:meth:`CompensationTable.leave_one_out_neighbours`; ``floor_rad`` a
+    calibrated correction's own error per component, which a left-out comparison carries
+    twice).
+
+    With the commanded S3 rotations of the fields (``rotations (N, 3, 3)``) and of the
+    calibrated ones (``table_rotations (K, 3, 3)``) the variance has two terms, their
+    coefficients fitted to the cross-validation
+    (:func:`~bsdf_instrument.compensation.variance_coefficients`): the lookup's reach in the
+    arm's pose (:func:`~bsdf_instrument.compensation.pose_reach`) and the squared key distance
+    to the nearest calibrated field. Without them (a table whose fields this characterisation
+    cannot plan) the key distance alone (:func:`distance_rate`). Returns (per-field error
+    rad, the growth rate: rad per rad of pose reach, or per unit key distance); zeros without
+    two fields.
 
     Memory: the cross-validation holds a few neighbours per calibrated field and the nearest
     distances come from a k-d tree, so nothing is (fields × calibrated) or calibrated²."""
     f = np.asarray(fields, float)
     if table is None or len(table) < 2:
         return np.zeros(len(f)), 0.0
-    angles, dists = table.leave_one_out(method)
+    angles, dists, loo_idx, loo_w = table.leave_one_out_neighbours(method)
+    key_d, _ = neighbour_index(field_keys(table.fields)).query(field_keys(f).reshape(-1, 6), k=1)
+    key_d = np.asarray(key_d, float).reshape(len(f))
+    if rotations is not None and table_rotations is not None:
+        loo_terms = np.column_stack([pose_reach(table_rotations, table_rotations, loo_idx, loo_w),
+                                     dists**2])
+        coef = variance_coefficients(angles, loo_terms, floor_rad)
+        idx, w = table.neighbours(f, method)
+        var = np.column_stack([pose_reach(rotations, table_rotations, idx, w), key_d**2]) @ coef
+        return np.sqrt(np.maximum(var, 0.0)), float(math.sqrt(coef[0]))
     rate = distance_rate(angles, dists, floor_rad)
-    if rate == 0.0:
-        return np.zeros(len(f)), 0.0
-    dist, _ = neighbour_index(field_keys(table.fields)).query(field_keys(f).reshape(-1, 6), k=1)
-    return rate * np.asarray(dist, float).reshape(len(f)), rate
+    return (rate * key_d, rate) if rate > 0.0 else (np.zeros(len(f)), 0.0)
+
+
+def table_rotations(char: Any, table: Any) -> np.ndarray | None:
+    """The commanded S3 rotations of a table's calibrated fields on this characterisation
+    (their reach in the arm's pose, :func:`neighbour_error_rad`); None where a field cannot be
+    planned on it (an older table's α outside this bench's range: the key distance serves)."""
+    if table is None or len(table) < 2:
+        return None
+    try:
+        return np.asarray(plan_fields(char, table.fields).s3_rotation_s0, float)
+    except ValueError:
+        return None
 
 
 def time_model_for(ctx: RunContext, samples: int, nplc: float) -> BenchTimeModel:
@@ -464,7 +497,8 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
     control0, charac, _ = angle_error_rad(ctx, table)
     modelled = table is not None and table.metadata.get("method") == "model"
     extra, rate = (np.zeros(len(fields)), 0.0) if modelled else neighbour_error_rad(
-        table, fields, method, control0)
+        table, fields, method, control0, rotations=plan.s3_rotation_s0,
+        table_rotations=table_rotations(char, table))
     if modelled:
         # the identified arm's own residual (per component: the non-repeatable error the fit
         # could not explain, the tracker's noise taken off) in quadrature with its prediction
