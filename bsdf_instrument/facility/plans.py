@@ -122,15 +122,8 @@ def bsdf_field_stub(devices: BenchDevices, field_deg: Sequence[float], source: A
     :class:`~sequences.phases.acquire.ProfileSlope` shared by the fields of a series (the
     angle term of u(BSDF) then follows the measured profile as in a run; a fresh one per field
     by default, eq. 5)."""
-    from bsdf_instrument.error_model import angle_error
     from bsdf_instrument.planning import plan_fields
-    from sequences.phases.acquire import (
-        ProfileSlope,
-        angle_error_rad,
-        model_control_rad,
-        neighbour_error_rad,
-        point_from_reading,
-    )
+    from sequences.phases.acquire import ProfileSlope, field_angle_errors, point_from_reading
 
     robot, stage, radiometer = _require(devices, "robot", "stage", "radiometer")
     ctx = devices.session.ctx
@@ -145,15 +138,10 @@ def bsdf_field_stub(devices: BenchDevices, field_deg: Sequence[float], source: A
     except ValueError as exc:
         raise ConfigurationError(f"the field cannot be reached: {exc}", field="field_deg",
                                  value=list(field_deg)) from exc
-    # the acquire phase's error budget of this field (eq. 19, the neighbour term)
-    control0, charac, _ = angle_error_rad(ctx, table)
-    if table is not None and table.metadata.get("method") == "model":
-        control = model_control_rad(table)
-    else:
-        extra, _ = neighbour_error_rad(table, fields, method, control0)
-        control = float(np.hypot(control0, extra[0]))
+    # the acquire phase's angle errors of this field (eq. 19, the neighbour or model term)
+    errs = field_angle_errors(ctx, table, plan, fields, method)
+    control, d_angle = float(errs.control[0]), float(errs.d_angle[0])
     th_i, ph_i, th_s, ph_s = (float(v) for v in fields[0])
-    d_angle = float(angle_error(control, charac))
 
     rotation, translation = plan.pose(0)
     beta = float(plan.beta[0])
