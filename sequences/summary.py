@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from bsdf_instrument.export_formats import FORMATS
 from bsdf_instrument.orientation_stats import COMPONENT_RMS, GEODESIC_RMS
 
 EXIT_CODES = {"finished": 0, "faulted": 1, "aborted": 130}
@@ -17,6 +18,13 @@ EXIT_CODES = {"finished": 0, "faulted": 1, "aborted": 130}
 
 def exit_code(outcome: Any) -> int:
     return EXIT_CODES.get(outcome.state, 1)
+
+
+def _count(n: Any, noun: str) -> str:
+    """``1 iteration``, ``3 iterations``; ``? iterations`` when not known."""
+    if not isinstance(n, int):
+        return f"? {noun}s"
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
 
 
 def _fmt(value: Any, spec: str, unit: str = "") -> str:
@@ -38,7 +46,7 @@ def format_summary(outcome: Any) -> str:
             f"  orientation error ({COMPONENT_RMS.label}, {s.get('calibration_fields', '?')} "
             f"fields): {_fmt(s['orientation_before_arcsec'], '.1f', '″')} theoretical alignment"
             f" → {_fmt(s.get('orientation_after_arcsec'), '.1f', '″')} after compensation "
-            f"({s.get('calibration_iterations', '?')} iterations)")
+            f"({_count(s.get('calibration_iterations'), 'iteration')})")
     if "orientation_before_geodesic_rms_arcsec" in s:
         lines.append(
             f"    {GEODESIC_RMS.label} (= √3 × the above, as in orientation_error.png): "
@@ -60,7 +68,7 @@ def format_summary(outcome: Any) -> str:
     if outcome.state == "finished":
         lines.append(f"  plots:  bsdf-bench report {outcome.run_dir}")
         lines.append(f"  export: bsdf-bench export {outcome.run_dir} "
-                     "--format csv|zemax|abg|lbnl-xml")
+                     f"--format {'|'.join(FORMATS)}")
     else:
         lines.append(f"  continue: bsdf-bench resume {outcome.run_dir}")
     return "\n".join(lines)

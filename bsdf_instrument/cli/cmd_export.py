@@ -16,15 +16,13 @@ if TYPE_CHECKING:
     from drivers.errors import ConfigurationError
 
 from bsdf_instrument.cli.paths import user_path
+from bsdf_instrument.export_formats import FORMATS, RUN_FORMATS
 
 NAME = "export"
 HELP = ("export a run's measured points as CSV, Zemax .bsdf, ABg fits or LBNL XML (several "
-        "runs of a sample: merged)")
-FORMATS = ("csv", "zemax", "abg", "lbnl-xml", "bluesky-jsonl", "tiled")
+        "runs of a sample: merged), or the whole run as bluesky documents or into Tiled")
 SUFFIX = {"csv": "csv", "zemax": "bsdf", "abg": "abg.json", "lbnl-xml": "xml",
           "bluesky-jsonl": "jsonl"}
-#: formats holding the whole run (every phase, start to stop), not one acquire phase's points
-RUN_FORMATS = ("bluesky-jsonl", "tiled")
 
 
 def _share(text: str) -> float:

@@ -53,6 +53,13 @@ def test_console_summary_names_each_statistic() -> None:
     assert COMPONENT_RMS.label in line and f"{component_rms_arcsec(e):.1f}″" in line
     geo = next(ln for ln in text.splitlines() if GEODESIC_RMS.label in ln)
     assert f"{geodesic_rms(e) / ARCSEC:.1f}″" in geo
+    assert "(2 iterations)" in line
+    one = format_summary(SimpleNamespace(**{**vars(out), "summary": {
+        **s, "calibration_iterations": 1}}))
+    assert "(1 iteration)" in one
+    # the export hint names every format the export command takes
+    hint = next(ln for ln in text.splitlines() if "bsdf-bench export" in ln)
+    assert "bluesky-jsonl" in hint and "lbnl-xml" in hint
 
 
 def test_orientation_plot_labels_its_series() -> None:
