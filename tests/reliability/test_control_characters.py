@@ -62,9 +62,7 @@ def test_a_lone_surrogate_in_metadata_json_names_the_file_and_field(
     meta["sample"]["id"] = "\ud800X"
     meta_path.write_text(json.dumps(meta))  # ensure_ascii: written as the escape \ud800
     rc, _out, err = cli("export", run, "--format", fmt)
-    if fmt == "csv":  # the CSV does not carry the metadata
-        assert rc == 0, err
-        return
+    # both carry the metadata: Zemax in its comments, CSV in its .meta.json's E2387 block
     assert "Traceback" not in err and rc == 2, err
     line, = err.strip().splitlines()
     assert f"{meta_path}: sample.id:" in line and "not valid Unicode" in line, line
