@@ -23,21 +23,13 @@ import sys
 import tempfile
 from typing import Any
 
+from grid_sequence import write_grid_sequence
+
 CHILD = r"""
 import json, resource, sys, time, tracemalloc
 from pathlib import Path
 n_ti, n_ts, mode, folder = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], Path(sys.argv[4])
-seq = folder / "seq.yaml"
-seq.write_text(f'''name: mem
-sample: {{id: X}}
-phases:
-  - characterise: {{}}
-  - acquire:
-      grid: {{theta_i_deg: {{start: 0, stop: 60, step: {60 / (n_ti - 1)!r}}},
-             theta_s_deg: {{start: 15, stop: 75, step: {60 / (n_ts - 1)!r}}}, phi_s_deg: [180]}}
-      calibration: none
-      samples: 1
-''')
+seq = folder / "seq.yaml"  # written by the parent (grid_sequence.py)
 from bsdf_instrument.config import load_bench, load_sequence
 from sequences.preflight import preflight
 from sim.resources import packaged_bench
@@ -116,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     mode = "run" if a.run else "dry-run" if a.dry_run else "preflight"
     for n in sorted(a.fields):
         with tempfile.TemporaryDirectory() as folder:
+            write_grid_sequence(folder, *_grid(n), "mem")
             rows.append(_child(CHILD, *_grid(n), mode, folder))
     if len(rows) >= 2:
         lo, hi = rows[-2], rows[-1]

@@ -24,21 +24,13 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from grid_sequence import write_grid_sequence
+
 CHILD = r"""
 import json, sys, time
 from pathlib import Path
 n_ti, n_ts, folder = int(sys.argv[1]), int(sys.argv[2]), Path(sys.argv[3])
-seq = folder / "seq.yaml"
-seq.write_text(f'''name: pre
-sample: {{id: X}}
-phases:
-  - characterise: {{}}
-  - acquire:
-      grid: {{theta_i_deg: {{start: 0, stop: 60, step: {60 / (n_ti - 1)!r}}},
-             theta_s_deg: {{start: 15, stop: 75, step: {60 / (n_ts - 1)!r}}}, phi_s_deg: [180]}}
-      calibration: none
-      samples: 1
-''')
+seq = folder / "seq.yaml"  # written by the parent (grid_sequence.py)
 import bsdf_instrument.limits as limits
 import sequences.preflight as pre
 import sequences.runner  # noqa: F401  (imports the preflight would pull in, not timed)
@@ -83,6 +75,7 @@ def run(n: int, tree: str | None) -> dict[str, Any]:
     cwd = tree or str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = cwd
     with tempfile.TemporaryDirectory() as folder:
+        write_grid_sequence(folder, n_ti, n_ts, "pre")
         out = subprocess.run([sys.executable, "-c", CHILD, str(n_ti), str(n_ts), folder],
                              capture_output=True, text=True, check=True, cwd=cwd, env=env)
     rec: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
