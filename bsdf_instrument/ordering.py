@@ -666,12 +666,13 @@ def _apply(tour: Idx, forward: NDArray[np.bool_], kd: int, x: int, y: int, z: in
 
 #: the kicked search's budget: KICK_WORK // G² batches, at most KICK_BATCHES_MAX, of windows
 #: of KICK_WINDOW positions. Up to ~500 groups a batch costs mostly a fixed overhead per
-#: local-search round, so small plans get the full 30 batches (many kicks per group, where they
-#: pay most); above, a batch costs O(G) and the count falls as 1/G², so the kicked search's
-#: time falls too (7 batches at 1000 groups, 2 at 2000, none above 2738) and the ordering's time
-#: stays that of steps 1–3 at the largest sizes.
+#: local-search round, so small plans get the full 10 batches (30 found the same tours at 100
+#: and 280 fields and 0.03 % shorter ones at 500, for 3× the time); above, a batch costs O(G)
+#: and the count falls as 1/G², so the kicked search's time falls too (7 batches at 1000
+#: groups, 2 at 2000, none above 2738) and the ordering's time stays that of steps 1–3 at the
+#: largest sizes.
 KICK_WORK = 7_500_000
-KICK_BATCHES_MAX = 30
+KICK_BATCHES_MAX = 10
 KICK_WINDOW = 24
 
 
