@@ -87,13 +87,30 @@ def pose_groups(plan: FieldPlan, model: BenchTimeModel = DEFAULT_TIME_MODEL) -> 
         np.round(plan.flange_rotation_s1.reshape(n, 9) / rot_bin),
         np.round(plan.flange_translation_s1 / pos_bin),
     ], axis=1).astype(np.int64)
-    _, inverse = np.unique(keys, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
+    inverse = _row_ids(keys)
     first = np.full(int(inverse.max()) + 1, n, dtype=np.int64)
     np.minimum.at(first, inverse, np.arange(n))
     rank = np.empty_like(first)
     rank[np.argsort(first, kind="stable")] = np.arange(first.size)
     return rank[inverse]
+
+
+#: odd 64-bit multipliers of the row hash (:func:`_row_ids`), one per key column
+_ROW_MUL = (np.arange(1, 13, dtype=np.uint64) * np.uint64(0x9E3779B97F4A7C15)) | np.uint64(1)
+
+
+def _row_ids(keys: Idx) -> Idx:
+    """Id per row of ``keys`` (N, 12) such that equal rows share an id and different rows do
+    not: ``np.unique(keys, axis=0, return_inverse=True)``'s inverse, via a 64-bit hash of each
+    row and a 1-D unique (several times faster: no structured sort); every row is compared with
+    the first row of its hash, and on any collision the exact row-wise unique is used."""
+    with np.errstate(over="ignore"):
+        h = (keys.astype(np.uint64) * _ROW_MUL[:keys.shape[1]]).sum(axis=1, dtype=np.uint64)
+    _, first, inverse = np.unique(h, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    if np.array_equal(keys, keys[first[inverse]]):
+        return inverse.astype(np.int64)
+    return np.unique(keys, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
 
 
 def _tracker(model: BenchTimeModel, angle: Arr, dist: Arr) -> Arr | float:
