@@ -50,7 +50,9 @@ from bsdf_instrument.timing import (
     DEFAULT_TIME_MODEL,
     BenchTimeModel,
     arm_joints,
+    joint_move_time,
     joint_speeds,
+    joint_step,
     move_time,
     point_time,
     robot_moves,
@@ -140,8 +142,31 @@ def _robot_costs(model: BenchTimeModel, Ra: Arr, ta: Arr, Rb: Arr, tb: Arr,
     angle = rotation_angle_between(Ra, Rb)
     dist = np.linalg.norm(tb - ta, axis=-1)
     tracker = _tracker(model, angle, dist)
-    return (robot_time_between(model, Ra, ta, Rb, tb, qa, qb),
+    return (_robot_time_unwound(model, Ra, ta, Rb, tb, qa, qb),
             np.broadcast_to(tracker, angle.shape))
+
+
+def _robot_time_unwound(model: BenchTimeModel, Ra: Arr, ta: Arr, Rb: Arr, tb: Arr,
+                        qa: Arr | None, qb: Arr | None) -> Arr:
+    """The robot's time a → b as the ordering charges it: :func:`robot_time_between`, but with
+    an arm the joints travel from the joints of a to those of b, each pose's joints its copy
+    nearest home (:func:`arm_joints`), not the short way round to the copy nearest a. Along a
+    path the arm's joints follow the moves (:func:`~bsdf_instrument.timing.follow_joints`):
+    a tour that keeps taking the short way round winds a joint (wrist 3, turning the sample
+    about the beam) up to its limit, where it unwinds the long way — seconds that no transition
+    cost shows (at 100 fields one such unwinding made a tour 2.9 % longer). Charged from the
+    copies nearest home, every move of a tour is timed as the arm makes it, as long as no move
+    turns a joint more than half a turn; where both ways are the same (no joint beyond half a
+    turn) this is :func:`robot_time_between` exactly."""
+    short = robot_time_between(model, Ra, ta, Rb, tb, qa, qb)
+    if model.arm is None or qa is None or qb is None:
+        return short
+    qa, qb = np.asarray(qa, float), np.asarray(qb, float)
+    direct = qb - qa
+    if not np.any(np.abs(direct) > np.pi):  # nothing goes the other way round
+        return short
+    extra = joint_move_time(direct, model) - joint_move_time(joint_step(qa, qb, model), model)
+    return np.where((short > 0) & np.isfinite(extra), short + extra, short)
 
 
 def _enter(
@@ -218,6 +243,13 @@ def _joint_embedding(groups: _Groups, model: BenchTimeModel) -> Arr | None:
     return groups.q_embedded
 
 
+#: weight of β in the neighbour embedding: a move costs max(robot, stage) where the two move
+#: together, so β matters only where the stage's turn outlasts the robot's move; at full weight
+#: the neighbour lists favour groups at the same β over groups a short robot move away
+#: (2000 fields: 4.5 % over LKH-3's tour; at 0.3: 1.4 %)
+EMBED_BETA_WEIGHT = 0.3
+
+
 def _embedding(groups: _Groups, model: BenchTimeModel, beta: Arr) -> Arr:
     """Points whose Euclidean distances approximate move durations (s): joints over their
     speeds with an arm, else ‖ΔR‖_F ≈ √2·angle and the translation over its speed."""
@@ -226,7 +258,8 @@ def _embedding(groups: _Groups, model: BenchTimeModel, beta: Arr) -> Arr:
     robot = [qe] if qe is not None else [
         groups.R.reshape(g, 9) / (math.sqrt(2.0) * model.robot_angular_speed_rad_s),
         groups.t / model.robot_linear_speed_m_s]
-    return np.concatenate([*robot, (beta / model.stage_speed_rad_s)[:, None]], axis=1)
+    return np.concatenate([*robot, (EMBED_BETA_WEIGHT * beta / model.stage_speed_rad_s)[:, None]],
+                          axis=1)
 
 
 @dataclass(frozen=True, eq=False)
@@ -312,7 +345,7 @@ def _embedding_point(groups: _Groups, model: BenchTimeModel, g: int, beta: float
     robot = [qe[g]] if qe is not None else [
         groups.R[g].reshape(9) / (math.sqrt(2.0) * model.robot_angular_speed_rad_s),
         groups.t[g] / model.robot_linear_speed_m_s]
-    return np.concatenate([*robot, [beta / model.stage_speed_rad_s]])
+    return np.concatenate([*robot, [EMBED_BETA_WEIGHT * beta / model.stage_speed_rad_s]])
 
 
 def _pair_costs(groups: _Groups, model: BenchTimeModel, a: Idx, b: Idx) -> tuple[Arr, Arr]:

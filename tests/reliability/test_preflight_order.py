@@ -98,26 +98,26 @@ def _ordering(monkeypatch, *, free_start: bool, learn: bool) -> list[int]:  # ty
 
 def test_a_free_start_tour_gets_a_refused_move_and_the_product_order_does_not(
         tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
-    """300 of bench_overhead's fields (seed 7): the unconstrained (free-start) tour makes a move
+    """600 of bench_overhead's fields (seed 7): the unconstrained (free-start) tour makes a move
     the check refuses; the preflight's own order (from the park) passes the same check, and it
     is the order stored for the acquire phase."""
     from sequences.phases.common import MOVE_KINDS
 
-    bench, seq = _overhead_sequence(tmp_path, 300, 7)
+    bench, seq = _overhead_sequence(tmp_path, 600, 7)
     with monkeypatch.context() as m:
         _ordering(m, free_start=True, learn=False)
         refused = preflight(bench, seq)
     assert any(v.kind in MOVE_KINDS for v in refused.violations), refused.text()
     report = preflight(bench, seq)
     assert report.ok, report.text()
-    assert len(report.orders) == 1 and len(report.orders[0].order) == 300
+    assert len(report.orders) == 1 and len(report.orders[0].order) == 600
 
 
 def test_the_order_is_remade_around_the_moves_the_check_refuses(
         tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """The same free-start tour, but learning: the preflight sees the refusal, orders again with
     the refused moves avoided (bounded attempts) and ends with an order the check accepts."""
-    bench, seq = _overhead_sequence(tmp_path, 300, 7)
+    bench, seq = _overhead_sequence(tmp_path, 600, 7)
     seen = _ordering(monkeypatch, free_start=True, learn=True)
     report = preflight(bench, seq)
     assert report.ok, report.text()
