@@ -18,12 +18,14 @@ printed). Target: at least 30 % less than file order.
 keep-out check of both moving together (:func:`bsdf_instrument.limits.overlap_clearance`, the
 csl-config1 limits) passes, else robot then stage; ``executed_sequential_s`` the same order
 moved in sequence. ``reference_s``: the executed time of an independent near-optimal tour on the
-same cost, from LKH-3 (the ``elkai`` package, a benchmark-only dependency: ``pip install
-elkai``), solved as a symmetric TSP on two nodes per pose group (its two sweep ends, tied by
-a forced edge), a start node (the park pose at β = 0, where the phase's first move starts; its
-edges the first move's cost) and a free end node tied to it by a forced edge; every executed
-time here includes the first move from the park, and the ordering is given that start (as
-the preflight and the acquire phase give it); where LKH's full matrix would not fit
+same cost (the time model's transitions, each joint the short way round as the arm moves it —
+not the ordering's own charge, which takes each pose's joints nearest home), from LKH-3 (the
+``elkai`` package, a benchmark-only dependency: ``pip install elkai``), solved as a symmetric
+TSP on two nodes per pose group (its two sweep ends, tied by a forced edge; one node where the
+group's fields share one β), a start node (the park pose at β = 0, where the phase's first
+move starts; its edges the first move's cost) and a free end node tied to it by a forced edge;
+every executed time here includes the first move from the park, and the ordering is given that
+start (as the preflight and the acquire phase give it); where LKH's matrix would not fit
 (``--reference-max-groups``) or elkai is absent, the best of the library's own local search
 from ``--starts`` random starts instead (not independent: ``reference_method`` says which).
 ``--sizes 100,500,2000,5000`` adds the same figures for seeded random subsets of a fine grid
@@ -51,7 +53,14 @@ from scipy.spatial.transform import Rotation
 from bsdf_instrument.compensation import CompensationTable
 from bsdf_instrument.ordering import order_fields, pose_groups
 from bsdf_instrument.planning import plan_fields
-from bsdf_instrument.timing import BenchTimeModel, move_time, sequence_time, stage_move_time
+from bsdf_instrument.timing import (
+    BenchTimeModel,
+    arm_joints,
+    move_time,
+    robot_time_between,
+    sequence_time,
+    stage_move_time,
+)
 from bsdf_instrument.units import ARCSEC
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
@@ -171,9 +180,11 @@ def executed_s(plan: Any, order: np.ndarray, model: BenchTimeModel,
 
 def _lkh_order(plan: Any, model: BenchTimeModel, start: tuple[np.ndarray, np.ndarray, float],
                runs: int = 1, seed: int = 1) -> np.ndarray:
-    """LKH-3 (elkai) on the ordering's executed cost: nodes 2g, 2g+1 = the low and high β ends
-    of pose group g, a forced edge between them; a start node S (the park, its edge to a node
-    the first move's cost) tied by a forced edge to a free end node F; returns the order."""
+    """LKH-3 (elkai) on the ordering's executed cost: one node per pose group whose fields share
+    one β, two (its low and high β ends, tied by a forced edge) per group that sweeps β; a
+    start node S (the park, its edge to a node the first move's cost) tied by a forced edge to
+    a free end node F; returns the order. (One node for a single-β group keeps the matrix at
+    ~(G + 2)² — 4 650 groups at 5 000 fields — where two per group made it 4× that.)"""
     from elkai import _elkai  # type: ignore[import-not-found]
 
     from bsdf_instrument.ordering import _Groups, _robot_costs, _Start
@@ -182,31 +193,44 @@ def _lkh_order(plan: Any, model: BenchTimeModel, start: tuple[np.ndarray, np.nda
     groups = _Groups(plan, gid, model)
     G = len(groups)
     q = groups.q
-    robot, tracker = _robot_costs(model, groups.R[:, None], groups.t[:, None], groups.R[None],
-                                  groups.t[None], None if q is None else q[:, None],
-                                  None if q is None else q[None])
+    qa, qb = (None, None) if q is None else (q[:, None], q[None])
+    tracker = _robot_costs(model, groups.R[:, None], groups.t[:, None], groups.R[None],
+                           groups.t[None], qa, qb)[1]
+    # the time model's own transition (joints the short way round), not the ordering's charge
+    robot = robot_time_between(model, groups.R[:, None], groups.t[:, None], groups.R[None],
+                               groups.t[None], qa, qb)
     robot = 0.5 * (robot + robot.T)  # the ordering's cost is taken symmetric
     tracker = np.broadcast_to(tracker, robot.shape)
-    ends = np.stack([groups.lo, groups.hi], axis=1).reshape(-1)  # β of node 2g+e
-    grp = np.repeat(np.arange(G), 2)
+    sweeps = groups.hi > groups.lo
+    grp = np.repeat(np.arange(G), np.where(sweeps, 2, 1))  # the group of each node
+    low = np.ones(grp.size, dtype=bool)  # node at the group's low-β end
+    second = np.flatnonzero(np.diff(np.concatenate([[-1], grp])) == 0)
+    low[second] = False
+    ends = np.where(low, groups.lo[grp], groups.hi[grp])  # β of each node
+    M = grp.size
     cost = (move_time(robot[grp][:, grp], stage_move_time(ends[:, None], ends[None], model),
                       model) + tracker[grp][:, grp])
+    del robot, tracker
     first = _Start.of(groups, model, start[0], start[1], start[2], np.zeros(0, np.int64))
+    q0 = None if q is None else arm_joints(model, start[0], start[1])[None]
+    first.robot[:] = robot_time_between(model, start[0][None], start[1][None], groups.R,
+                                        groups.t, q0, q)
     first_cost = first.cost(grp, ends, model)  # S → node: the first move, into that end
     scale = 1e4  # 0.1 ms resolution
     big = int(scale * (max(cost.max(), first_cost.max()) + 10.0)) * 4
-    S, F = 2 * G, 2 * G + 1
-    W = np.full((2 * G + 2, 2 * G + 2), big, dtype=np.int64)
-    W[:2 * G, :2 * G] += np.rint(cost * scale).astype(np.int64)
-    W[S, :2 * G] = W[:2 * G, S] = big + np.rint(first_cost * scale).astype(np.int64)
+    S, F = M, M + 1
+    W = np.full((M + 2, M + 2), big, dtype=np.int64)
+    W[:M, :M] += np.rint(cost * scale).astype(np.int64)
+    del cost
+    W[S, :M] = W[:M, S] = big + np.rint(first_cost * scale).astype(np.int64)
     W[F, :] = W[:, F] = big  # the free end
     W[S, F] = W[F, S] = 0
-    W[np.arange(0, 2 * G, 2), np.arange(1, 2 * G, 2)] = 0
-    W[np.arange(1, 2 * G, 2), np.arange(0, 2 * G, 2)] = 0
+    W[second - 1, second] = W[second, second - 1] = 0  # a sweeping group's two ends
     np.fill_diagonal(W, 0)
     buf = io.StringIO()
     np.savetxt(buf, W, fmt="%d")
-    problem = (f"TYPE : TSP\nDIMENSION : {2 * G + 2}\nEDGE_WEIGHT_TYPE : EXPLICIT\n"
+    del W
+    problem = (f"TYPE : TSP\nDIMENSION : {M + 2}\nEDGE_WEIGHT_TYPE : EXPLICIT\n"
                f"EDGE_WEIGHT_FORMAT : FULL_MATRIX\nEDGE_WEIGHT_SECTION\n{buf.getvalue()}")
     params = f"RUNS = {runs}\nSEED = {seed}\nPROBLEM_FILE = :stdin:\n"
     tour = [int(v) - 1 for v in _elkai.solve_problem(params, problem)]
@@ -216,13 +240,20 @@ def _lkh_order(plan: Any, model: BenchTimeModel, start: tuple[np.ndarray, np.nda
         tour = [S, *tour[1:][::-1]]
     if tour[-1] != F:
         raise RuntimeError("LKH broke the forced start-end edge: raise the forcing weight")
-    tour = tour[1:-1]
     order_g, fw = [], []
-    for a, b in zip(tour[0::2], tour[1::2], strict=True):
-        if a // 2 != b // 2:
-            raise RuntimeError("LKH broke a forced edge: raise the forcing weight")
-        order_g.append(a // 2)
-        fw.append(a % 2 == 0)
+    p = 1
+    while p < len(tour) - 1:
+        a = tour[p]
+        g = int(grp[a])
+        if sweeps[g]:
+            b = tour[p + 1]
+            if grp[b] != g:
+                raise RuntimeError("LKH broke a forced edge: raise the forcing weight")
+            p += 2
+        else:
+            p += 1
+        order_g.append(g)
+        fw.append(bool(low[a]))
     return groups.expand(np.array(order_g, dtype=np.int64), np.array(fw, dtype=bool))
 
 
@@ -302,7 +333,7 @@ def grid_subset(char: Any, n: int, seed: int = 7) -> np.ndarray:
 
 
 def run(path: pathlib.Path, track: bool = False, cartesian: bool = False,
-        sizes: tuple[int, ...] = (), ref: bool = True, max_groups: int = 2500,
+        sizes: tuple[int, ...] = (), ref: bool = True, max_groups: int = 5000,
         starts: int = 8) -> dict[str, Any]:
     char = exact_characterisation(bench_geometry())
     limits = bench_limits()
@@ -358,8 +389,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sizes", default="",
                    help="comma-separated field counts of grid subsets to order too")
     p.add_argument("--no-reference", action="store_true", help="skip the reference solver")
-    p.add_argument("--reference-max-groups", type=int, default=2500,
-                   help="largest pose-group count LKH is given (its matrix is (2G+1)^2)")
+    p.add_argument("--reference-max-groups", type=int, default=5000,
+                   help="largest pose-group count LKH is given (its matrix is ~(G+2)^2)")
     p.add_argument("--starts", type=int, default=8,
                    help="random starts of the fallback reference")
     p.add_argument("--json", action="store_true", help="print one JSON object")

@@ -8,6 +8,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from numpy.typing import ArrayLike
 
 from bsdf_instrument.alignment import field_alpha
@@ -110,3 +112,52 @@ def test_the_ordering_optimises_the_arms_time() -> None:
     assert sorted(order.tolist()) == list(range(len(plan)))
     naive, ordered = sequence_time(plan, None, MODEL), sequence_time(plan, order, MODEL)
     assert ordered < 0.8 * naive
+
+
+# --- the ordering keeps the joints on their copies nearest home (no unwinding) -----------------
+def _unwinding_s(plan, order, start) -> float:  # type: ignore[no-untyped-def]
+    """Seconds the executed path (joints following the moves) takes beyond its moves each timed
+    from the poses' joints nearest home: a joint wound up to its limit unwinding."""
+    from bsdf_instrument.timing import robot_path_times, robot_time_between
+
+    R = np.concatenate([start[0][None], plan.flange_rotation_s1[order]])
+    t = np.concatenate([start[1][None], plan.flange_translation_s1[order]])
+    q = arm_joints(MODEL, R, t)
+    alone = robot_time_between(MODEL, R[:-1], t[:-1], R[1:], t[1:], q[:-1], q[1:])
+    return float(np.sum(robot_path_times(R, t, MODEL) - alone))
+
+
+@pytest.mark.parametrize(("theta_i", "theta_s", "step"), [
+    ([20, 40, 60], [20, 50], 10), ([10, 30, 50], [15, 35, 55, 75], 20)])
+def test_the_ordered_tour_does_not_wind_a_joint_to_its_limit(
+        theta_i: list[float], theta_s: list[float], step: float) -> None:
+    """Rings of φs from the park: a tour taking the short way round at every move winds wrist 3
+    a turn or more and has to unwind it (~6 s); charged from the joints nearest home, it does
+    not."""
+    from sequences.preflight import park_pose
+
+    park = park_pose(BENCH)
+    start = (park.rotation, park.origin, 0.0)
+    plan = plan_fields(CHAR, _grid(theta_i, theta_s, np.arange(0, 360, step)))
+    order = order_fields(plan, MODEL, start=start)
+    assert _unwinding_s(plan, order, start) == pytest.approx(0.0, abs=1e-9)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.floats(-0.99 * math.pi, 0.99 * math.pi), min_size=12, max_size=12))
+def test_the_ordering_charges_joint_travel_between_the_copies_nearest_home(v: list[float]) -> None:
+    """Where no joint turns more than half a turn the charge is the time model's move time;
+    beyond, the travel between the two copies (the long way), never less."""
+    from bsdf_instrument.ordering import _robot_time_unwound
+    from bsdf_instrument.timing import robot_time_between
+
+    qa, qb = np.array(v[:6]), np.array(v[6:])
+    R, t = np.eye(3), np.zeros(3)
+    t2 = np.array([0.01, 0.0, 0.0])  # a robot move (settling paid)
+    short = robot_time_between(MODEL, R, t, R, t2, qa, qb)
+    charged = _robot_time_unwound(MODEL, R, t, R, t2, qa, qb)
+    if np.all(np.abs(qb - qa) <= math.pi):
+        assert charged == short
+    else:
+        assert charged >= short
+        assert charged == pytest.approx(joint_move_time(qb - qa, MODEL) + MODEL.robot_settle_s)
