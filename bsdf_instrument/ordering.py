@@ -50,6 +50,7 @@ from bsdf_instrument.timing import (
     DEFAULT_TIME_MODEL,
     BenchTimeModel,
     arm_joints,
+    follow_joints,
     joint_move_time,
     joint_speeds,
     joint_step,
@@ -732,10 +733,16 @@ def _kick_budget(g: int) -> tuple[int, int]:
 
 
 def route_time(plan: FieldPlan, order: Idx, model: BenchTimeModel,
-               start: tuple[Arr, Arr, float] | None = None) -> float:
+               start: tuple[Arr, Arr, float] | None = None, *,
+               joints: Arr | None = None) -> float:
     """Simulated duration (s) of visiting ``plan`` in ``order``: :func:`sequence_time` (the first
     point taken as reached), or with ``start`` (flange rotation, translation, β) the first point
-    moved to from there, the joints following the path from the start pose's."""
+    moved to from there, the joints following the path from the start pose's. ``joints``: the
+    :func:`arm_joints` of the start pose (first row, when ``start`` is given) and of every field
+    (N rows), when already computed — the same time without solving the IK again."""
+    idx = np.asarray(order, dtype=np.int64)
+    if joints is not None and model.arm is not None and idx.size >= 2 - (start is not None):
+        return _route_time_of_joints(plan, idx, model, start, joints)
     if start is None:
         return sequence_time(plan, order, model)
     idx = np.asarray(order, dtype=np.int64)
@@ -746,6 +753,30 @@ def route_time(plan: FieldPlan, order: Idx, model: BenchTimeModel,
                         np.linalg.norm(t[1:] - t[:-1], axis=-1), model)
     return float(np.sum(point_time(robot_path_times(R, t, model),
                                    stage_move_time(b[:-1], b[1:], model), moved, model)))
+
+
+def _route_time_of_joints(plan: FieldPlan, idx: Idx, model: BenchTimeModel,
+                          start: tuple[Arr, Arr, float] | None, joints: Arr) -> float:
+    """:func:`route_time` with the IK of its poses given: the arithmetic of
+    :func:`~bsdf_instrument.timing.robot_path_times` and :func:`~bsdf_instrument.timing.
+    point_times`, ``joints`` in place of :func:`arm_joints` (tested equal)."""
+    R, t, b = plan.flange_rotation_s1[idx], plan.flange_translation_s1[idx], plan.beta[idx]
+    if start is not None:
+        R = np.concatenate([np.asarray(start[0], float)[None], R])
+        t = np.concatenate([np.asarray(start[1], float)[None], t])
+        b = np.concatenate([[float(start[2])], b])
+        q = np.concatenate([joints[:1], joints[1:][idx]])
+    else:
+        q = joints[idx]
+    q = follow_joints(q, model)
+    robot = robot_time_between(model, R[:-1], t[:-1], R[1:], t[1:], q[:-1], q[1:])
+    stage = stage_move_time(b[:-1], b[1:], model)
+    moved = robot_moves(rotation_angle_between(R[:-1], R[1:]),
+                        np.linalg.norm(t[1:] - t[:-1], axis=-1), model)
+    if start is None:  # the first point taken as reached: it pays its readings
+        robot, stage = np.concatenate([[0.0], robot]), np.concatenate([[0.0], stage])
+        moved = np.concatenate([[True], moved])
+    return float(np.sum(point_time(robot, stage, moved, model)))
 
 
 def order_fields(
@@ -832,7 +863,12 @@ def order_fields(
                                               nb.nbr[:, :ks], edges, max_rounds,
                                               active=changed)
     order = groups.expand(tour, forward)
-    if route_time(plan, order, time_model, start) < route_time(plan, file_order, time_model,
-                                                               start):
+    q = None  # the IK of the start and the fields, solved once for both route times
+    if time_model.arm is not None:
+        q = arm_joints(time_model, plan.flange_rotation_s1, plan.flange_translation_s1)
+        if start is not None:
+            q = np.concatenate([arm_joints(time_model, start[0], start[1])[None], q])
+    if route_time(plan, order, time_model, start, joints=q) < route_time(
+            plan, file_order, time_model, start, joints=q):
         return order
     return file_order
