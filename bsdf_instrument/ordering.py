@@ -17,16 +17,18 @@ the tour optimises the time the arm really takes):
    end nearest to where the stage is;
 2. order the groups by a greedy nearest-neighbour tour on the time model's transition cost as
    the phase executes it (:func:`~bsdf_instrument.timing.move_time`: max(robot, stage) where
-   robot and stage move together, robot + stage where in sequence [+ tracker]), candidates
-   proposed by a KD-tree on an embedding (joints over their speeds with an arm, else the pose)
-   so that 100 000 groups need no N×N matrix;
+   robot and stage move together, robot + stage where in sequence [+ tracker]; with an arm
+   the joints charged between each pose's copies nearest home, so that a tour does not wind a
+   joint up to its limit: :func:`_robot_time_unwound`), candidates proposed by a KD-tree on an
+   embedding (joints over their speeds with an arm, else the pose; β weighed
+   :data:`EMBED_BETA_WEIGHT`) so that 100 000 groups need no N×N matrix;
 3. improve the tour by 2-opt segment reversals (exact for oriented groups: reversing a segment
    reverses each group's sweep and keeps its inner transitions) and Or-opt segment moves, both
    proposed by each group's nearest neighbours (robot times tabled once for
    :data:`TABLE_NEIGHBOURS` of them), evaluated all at once per round and applied in
    independent sets; after the first round only the groups whose tour neighbours changed
    propose moves (don't-look bits). Every size gets it: the work per round is O(G·k). The
-   path's start and end are free (the first point is taken as reached);
+   path starts at ``start`` (the park: its first move counted) or anywhere; its end is free;
 4. iterate: batches of double-bridge kicks, one per window of positions, re-optimised inside
    the windows and kept window by window only where not longer (:func:`_kicked_search`); the
    budget shrinks with the group count so the work stays linear (:func:`_kick_budget`);
