@@ -17,16 +17,18 @@ the tour optimises the time the arm really takes):
    end nearest to where the stage is;
 2. order the groups by a greedy nearest-neighbour tour on the time model's transition cost as
    the phase executes it (:func:`~bsdf_instrument.timing.move_time`: max(robot, stage) where
-   robot and stage move together, robot + stage where in sequence [+ tracker]), candidates
-   proposed by a KD-tree on an embedding (joints over their speeds with an arm, else the pose)
-   so that 100 000 groups need no N×N matrix;
+   robot and stage move together, robot + stage where in sequence [+ tracker]; with an arm
+   the joints charged between each pose's copies nearest home, so that a tour does not wind a
+   joint up to its limit: :func:`_robot_time_unwound`), candidates proposed by a KD-tree on an
+   embedding (joints over their speeds with an arm, else the pose; β weighed
+   :data:`EMBED_BETA_WEIGHT`) so that 100 000 groups need no N×N matrix;
 3. improve the tour by 2-opt segment reversals (exact for oriented groups: reversing a segment
    reverses each group's sweep and keeps its inner transitions) and Or-opt segment moves, both
    proposed by each group's nearest neighbours (robot times tabled once for
    :data:`TABLE_NEIGHBOURS` of them), evaluated all at once per round and applied in
    independent sets; after the first round only the groups whose tour neighbours changed
    propose moves (don't-look bits). Every size gets it: the work per round is O(G·k). The
-   path's start and end are free (the first point is taken as reached);
+   path starts at ``start`` (the park: its first move counted) or anywhere; its end is free;
 4. iterate: batches of double-bridge kicks, one per window of positions, re-optimised inside
    the windows and kept window by window only where not longer (:func:`_kicked_search`); the
    budget shrinks with the group count so the work stays linear (:func:`_kick_budget`);
@@ -50,7 +52,10 @@ from bsdf_instrument.timing import (
     DEFAULT_TIME_MODEL,
     BenchTimeModel,
     arm_joints,
+    follow_joints,
+    joint_move_time,
     joint_speeds,
+    joint_step,
     move_time,
     point_time,
     robot_moves,
@@ -87,13 +92,30 @@ def pose_groups(plan: FieldPlan, model: BenchTimeModel = DEFAULT_TIME_MODEL) -> 
         np.round(plan.flange_rotation_s1.reshape(n, 9) / rot_bin),
         np.round(plan.flange_translation_s1 / pos_bin),
     ], axis=1).astype(np.int64)
-    _, inverse = np.unique(keys, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
+    inverse = _row_ids(keys)
     first = np.full(int(inverse.max()) + 1, n, dtype=np.int64)
     np.minimum.at(first, inverse, np.arange(n))
     rank = np.empty_like(first)
     rank[np.argsort(first, kind="stable")] = np.arange(first.size)
     return rank[inverse]
+
+
+#: odd 64-bit multipliers of the row hash (:func:`_row_ids`), one per key column
+_ROW_MUL = (np.arange(1, 13, dtype=np.uint64) * np.uint64(0x9E3779B97F4A7C15)) | np.uint64(1)
+
+
+def _row_ids(keys: Idx) -> Idx:
+    """Id per row of ``keys`` (N, 12) such that equal rows share an id and different rows do
+    not: ``np.unique(keys, axis=0, return_inverse=True)``'s inverse, via a 64-bit hash of each
+    row and a 1-D unique (several times faster: no structured sort); every row is compared with
+    the first row of its hash, and on any collision the exact row-wise unique is used."""
+    with np.errstate(over="ignore"):
+        h = (keys.astype(np.uint64) * _ROW_MUL[:keys.shape[1]]).sum(axis=1, dtype=np.uint64)
+    _, first, inverse = np.unique(h, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    if np.array_equal(keys, keys[first[inverse]]):
+        return inverse.astype(np.int64)
+    return np.unique(keys, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
 
 
 def _tracker(model: BenchTimeModel, angle: Arr, dist: Arr) -> Arr | float:
@@ -123,8 +145,31 @@ def _robot_costs(model: BenchTimeModel, Ra: Arr, ta: Arr, Rb: Arr, tb: Arr,
     angle = rotation_angle_between(Ra, Rb)
     dist = np.linalg.norm(tb - ta, axis=-1)
     tracker = _tracker(model, angle, dist)
-    return (robot_time_between(model, Ra, ta, Rb, tb, qa, qb),
+    return (_robot_time_unwound(model, Ra, ta, Rb, tb, qa, qb),
             np.broadcast_to(tracker, angle.shape))
+
+
+def _robot_time_unwound(model: BenchTimeModel, Ra: Arr, ta: Arr, Rb: Arr, tb: Arr,
+                        qa: Arr | None, qb: Arr | None) -> Arr:
+    """The robot's time a → b as the ordering charges it: :func:`robot_time_between`, but with
+    an arm the joints travel from the joints of a to those of b, each pose's joints its copy
+    nearest home (:func:`arm_joints`), not the short way round to the copy nearest a. Along a
+    path the arm's joints follow the moves (:func:`~bsdf_instrument.timing.follow_joints`):
+    a tour that keeps taking the short way round winds a joint (wrist 3, turning the sample
+    about the beam) up to its limit, where it unwinds the long way — seconds that no transition
+    cost shows (at 100 fields one such unwinding made a tour 2.9 % longer). Charged from the
+    copies nearest home, every move of a tour is timed as the arm makes it, as long as no move
+    turns a joint more than half a turn; where both ways are the same (no joint beyond half a
+    turn) this is :func:`robot_time_between` exactly."""
+    short = robot_time_between(model, Ra, ta, Rb, tb, qa, qb)
+    if model.arm is None or qa is None or qb is None:
+        return short
+    qa, qb = np.asarray(qa, float), np.asarray(qb, float)
+    direct = qb - qa
+    if not np.any(np.abs(direct) > np.pi):  # nothing goes the other way round
+        return short
+    extra = joint_move_time(direct, model) - joint_move_time(joint_step(qa, qb, model), model)
+    return np.where((short > 0) & np.isfinite(extra), short + extra, short)
 
 
 def _enter(
@@ -201,6 +246,13 @@ def _joint_embedding(groups: _Groups, model: BenchTimeModel) -> Arr | None:
     return groups.q_embedded
 
 
+#: weight of β in the neighbour embedding: a move costs max(robot, stage) where the two move
+#: together, so β matters only where the stage's turn outlasts the robot's move; at full weight
+#: the neighbour lists favour groups at the same β over groups a short robot move away
+#: (2000 fields: 4.5 % over LKH-3's tour; at 0.3: 1.4 %)
+EMBED_BETA_WEIGHT = 0.3
+
+
 def _embedding(groups: _Groups, model: BenchTimeModel, beta: Arr) -> Arr:
     """Points whose Euclidean distances approximate move durations (s): joints over their
     speeds with an arm, else ‖ΔR‖_F ≈ √2·angle and the translation over its speed."""
@@ -209,7 +261,8 @@ def _embedding(groups: _Groups, model: BenchTimeModel, beta: Arr) -> Arr:
     robot = [qe] if qe is not None else [
         groups.R.reshape(g, 9) / (math.sqrt(2.0) * model.robot_angular_speed_rad_s),
         groups.t / model.robot_linear_speed_m_s]
-    return np.concatenate([*robot, (beta / model.stage_speed_rad_s)[:, None]], axis=1)
+    return np.concatenate([*robot, (EMBED_BETA_WEIGHT * beta / model.stage_speed_rad_s)[:, None]],
+                          axis=1)
 
 
 @dataclass(frozen=True, eq=False)
@@ -295,7 +348,7 @@ def _embedding_point(groups: _Groups, model: BenchTimeModel, g: int, beta: float
     robot = [qe[g]] if qe is not None else [
         groups.R[g].reshape(9) / (math.sqrt(2.0) * model.robot_angular_speed_rad_s),
         groups.t[g] / model.robot_linear_speed_m_s]
-    return np.concatenate([*robot, [beta / model.stage_speed_rad_s]])
+    return np.concatenate([*robot, [EMBED_BETA_WEIGHT * beta / model.stage_speed_rad_s]])
 
 
 def _pair_costs(groups: _Groups, model: BenchTimeModel, a: Idx, b: Idx) -> tuple[Arr, Arr]:
@@ -666,12 +719,13 @@ def _apply(tour: Idx, forward: NDArray[np.bool_], kd: int, x: int, y: int, z: in
 
 #: the kicked search's budget: KICK_WORK // G² batches, at most KICK_BATCHES_MAX, of windows
 #: of KICK_WINDOW positions. Up to ~500 groups a batch costs mostly a fixed overhead per
-#: local-search round, so small plans get the full 30 batches (many kicks per group, where they
-#: pay most); above, a batch costs O(G) and the count falls as 1/G², so the kicked search's
-#: time falls too (7 batches at 1000 groups, 2 at 2000, none above 2738) and the ordering's time
-#: stays that of steps 1–3 at the largest sizes.
+#: local-search round, so small plans get the full 10 batches (30 found the same tours at 100
+#: and 280 fields and 0.03 % shorter ones at 500, for 3× the time); above, a batch costs O(G)
+#: and the count falls as 1/G², so the kicked search's time falls too (7 batches at 1000
+#: groups, 2 at 2000, none above 2738) and the ordering's time stays that of steps 1–3 at the
+#: largest sizes.
 KICK_WORK = 7_500_000
-KICK_BATCHES_MAX = 30
+KICK_BATCHES_MAX = 10
 KICK_WINDOW = 24
 
 
@@ -681,10 +735,16 @@ def _kick_budget(g: int) -> tuple[int, int]:
 
 
 def route_time(plan: FieldPlan, order: Idx, model: BenchTimeModel,
-               start: tuple[Arr, Arr, float] | None = None) -> float:
+               start: tuple[Arr, Arr, float] | None = None, *,
+               joints: Arr | None = None) -> float:
     """Simulated duration (s) of visiting ``plan`` in ``order``: :func:`sequence_time` (the first
     point taken as reached), or with ``start`` (flange rotation, translation, β) the first point
-    moved to from there, the joints following the path from the start pose's."""
+    moved to from there, the joints following the path from the start pose's. ``joints``: the
+    :func:`arm_joints` of the start pose (first row, when ``start`` is given) and of every field
+    (N rows), when already computed — the same time without solving the IK again."""
+    idx = np.asarray(order, dtype=np.int64)
+    if joints is not None and model.arm is not None and idx.size >= 2 - (start is not None):
+        return _route_time_of_joints(plan, idx, model, start, joints)
     if start is None:
         return sequence_time(plan, order, model)
     idx = np.asarray(order, dtype=np.int64)
@@ -695,6 +755,30 @@ def route_time(plan: FieldPlan, order: Idx, model: BenchTimeModel,
                         np.linalg.norm(t[1:] - t[:-1], axis=-1), model)
     return float(np.sum(point_time(robot_path_times(R, t, model),
                                    stage_move_time(b[:-1], b[1:], model), moved, model)))
+
+
+def _route_time_of_joints(plan: FieldPlan, idx: Idx, model: BenchTimeModel,
+                          start: tuple[Arr, Arr, float] | None, joints: Arr) -> float:
+    """:func:`route_time` with the IK of its poses given: the arithmetic of
+    :func:`~bsdf_instrument.timing.robot_path_times` and :func:`~bsdf_instrument.timing.
+    point_times`, ``joints`` in place of :func:`arm_joints` (tested equal)."""
+    R, t, b = plan.flange_rotation_s1[idx], plan.flange_translation_s1[idx], plan.beta[idx]
+    if start is not None:
+        R = np.concatenate([np.asarray(start[0], float)[None], R])
+        t = np.concatenate([np.asarray(start[1], float)[None], t])
+        b = np.concatenate([[float(start[2])], b])
+        q = np.concatenate([joints[:1], joints[1:][idx]])
+    else:
+        q = joints[idx]
+    q = follow_joints(q, model)
+    robot = robot_time_between(model, R[:-1], t[:-1], R[1:], t[1:], q[:-1], q[1:])
+    stage = stage_move_time(b[:-1], b[1:], model)
+    moved = robot_moves(rotation_angle_between(R[:-1], R[1:]),
+                        np.linalg.norm(t[1:] - t[:-1], axis=-1), model)
+    if start is None:  # the first point taken as reached: it pays its readings
+        robot, stage = np.concatenate([[0.0], robot]), np.concatenate([[0.0], stage])
+        moved = np.concatenate([[True], moved])
+    return float(np.sum(point_time(robot, stage, moved, model)))
 
 
 def order_fields(
@@ -781,7 +865,12 @@ def order_fields(
                                               nb.nbr[:, :ks], edges, max_rounds,
                                               active=changed)
     order = groups.expand(tour, forward)
-    if route_time(plan, order, time_model, start) < route_time(plan, file_order, time_model,
-                                                               start):
+    q = None  # the IK of the start and the fields, solved once for both route times
+    if time_model.arm is not None:
+        q = arm_joints(time_model, plan.flange_rotation_s1, plan.flange_translation_s1)
+        if start is not None:
+            q = np.concatenate([arm_joints(time_model, start[0], start[1])[None], q])
+    if route_time(plan, order, time_model, start, joints=q) < route_time(
+            plan, file_order, time_model, start, joints=q):
         return order
     return file_order
