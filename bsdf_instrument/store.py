@@ -1284,7 +1284,8 @@ def build_metadata(bench: BenchConfig, sequence: SequenceConfig, run_id: str,
         "detector_linearity_u_rel": o.detector_linearity_u_rel if o else None,
         "source_drift_rel_per_h": o.source_drift_rel_per_h if o else None,
         "quantity": "BRDF = S_scat / (S_src · Ω_det · cos θi), sr^-1 (paper eq. 1)",
-        "angles": "θi, φi, θs, φs in the sample frame S3 (normal +Z, φ from +X = orientation "
-                  "mark); stored in rad, exported in deg",
+        "angles": "θi, φi, θs, φs in the sample frame S3 (normal +Z, the orientation mark on "
+                  "+X; φ from +Y towards −X, eq. 11: V = (−sin θ sin φ, sin θ cos φ, cos θ)); "
+                  "stored in rad, exported in deg",
         "scale": "absolute (S_src measured through the same detector at β = 0)",
     }

@@ -123,3 +123,19 @@ def test_the_report_shows_one_points_budget(runs: list[Path], tmp_path: Path) ->
     for head in ("component", "u(x)", "sensitivity", "contribution", "share"):
         assert f"<th>{head}" in table
     assert "signal noise" in table and "combined" in table and "k = 2" in table
+
+
+def test_the_angle_convention_stated_is_eq_11s(runs: list[Path]) -> None:
+    """The E2387 block says where φ is measured from, and that is where eq. 11 puts φ = 0 (it
+    had said "φ from +X" while eq. 11 points φ = 0 along +Y)."""
+    import numpy as np
+
+    from bsdf_instrument.alignment import field_vectors
+
+    with RunStore.open(runs[0], read_only=True) as store:
+        written = write_csv(store, runs[0].parent / "angles.csv")
+    angles = json.loads(written.metadata.read_text(encoding="utf-8"))["e2387"]["measurement"][
+        "angles"]
+    v0, v90 = field_vectors(np.radians(90.0), 0.0, np.radians(90.0), np.radians(90.0))
+    assert np.allclose(v0, [0, 1, 0]) and np.allclose(v90, [-1, 0, 0])
+    assert "φ from +Y towards −X" in angles
