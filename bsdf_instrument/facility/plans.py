@@ -157,7 +157,7 @@ def bsdf_field_stub(devices: BenchDevices, field_deg: Sequence[float], source: A
     ref = source.ref
     value, std = pt.budget.bsdf, pt.budget.u_c
     s_scat, s_scat_std, s_src = pt.s_scat, pt.s_scat_std, pt.s_src
-    s_src_std = float(np.hypot(*source.s_src_terms()[1:]))
+    _, s_src_std = source.s_src()
     s0_sigma = float(char.s0_orientation_sigma_rad)
     true = ctx.observe("point_measured", field_index=0).get("true_bsdf")
     result = FieldResult((th_i, ph_i, th_s, ph_s), beta, float(value), float(std),
