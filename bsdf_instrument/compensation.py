@@ -102,13 +102,7 @@ class CompensationTable:
         if keys.shape[-1:] != (6,):
             raise ValueError(f"field keys must have shape (..., 6), got {keys.shape}")
         lead = keys.shape[:-1]
-        flat = keys.reshape(-1, 6)
-        tree: NeighbourIndex = self._tree  # type: ignore[attr-defined]
-        kk = min(int(k), len(self)) if method == "idw" else 1
-        # workers=-1: the query splits over the cores for large batches (same result)
-        dist, idx = tree.query(flat, k=kk, workers=-1 if len(flat) >= 4096 else 1)
-        dist = dist.reshape(len(flat), kk)
-        idx = idx.reshape(len(flat), kk)
+        dist, idx = self._query(keys.reshape(-1, 6), method, k)
         R, T = self._blend(dist, idx, method, power)
         return R.reshape((*lead, 3, 3)), T.reshape((*lead, 3)), idx[:, 0].reshape(lead)
 
@@ -132,12 +126,22 @@ class CompensationTable:
         ``(idx, w)``, ``(Q, kk)`` each (nearest: one column of weight 1)."""
         if method not in _METHODS:
             raise ValueError(f"unknown lookup method {method!r}; choose 'nearest' or 'idw'")
-        flat = field_keys(fields).reshape(-1, 6)
-        kk = min(int(k), len(self)) if method == "idw" else 1
-        tree: NeighbourIndex = self._tree  # type: ignore[attr-defined]
-        dist, idx = tree.query(flat, k=kk, workers=-1 if len(flat) >= 4096 else 1)
-        dist, idx = dist.reshape(len(flat), kk), idx.reshape(len(flat), kk)
+        dist, idx = self._query(field_keys(fields).reshape(-1, 6), method, k)
         return idx, blend_weights(dist, method, power)
+
+    def key_distance(self, fields: ArrayLike) -> np.ndarray:
+        """Key distance ``(Q,)`` of ``fields (Q, 4)`` to their nearest calibrated field."""
+        dist, _ = self._query(field_keys(fields).reshape(-1, 6), "nearest", 1)
+        return np.asarray(dist[:, 0], float)
+
+    def _query(self, flat: np.ndarray, method: str, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """The neighbours a lookup by ``method`` takes for keys ``flat (Q, 6)``: key distances
+        and indices ``(Q, kk)``, nearest first (kk = 1 for nearest, min(k, K) for idw)."""
+        tree: NeighbourIndex = self._tree  # type: ignore[attr-defined]
+        kk = min(int(k), len(self)) if method == "idw" else 1
+        # workers=-1: the query splits over the cores for large batches (same result)
+        dist, idx = tree.query(flat, k=kk, workers=-1 if len(flat) >= 4096 else 1)
+        return dist.reshape(len(flat), kk), idx.reshape(len(flat), kk)
 
     def leave_one_out(self, method: str = "nearest", k: int = 4, power: float = 2.0
                       ) -> tuple[np.ndarray, np.ndarray]:

@@ -52,7 +52,6 @@ import numpy as np
 
 from bsdf_instrument.compensation import (
     distance_rate,
-    field_keys,
     pose_reach,
     variance_coefficients,
 )
@@ -61,7 +60,6 @@ from bsdf_instrument.error_model import (
     characterisation_error,
     lambertian_relative_error,
 )
-from bsdf_instrument.neighbours import neighbour_index
 from bsdf_instrument.ordering import order_fields
 from bsdf_instrument.planning import FieldPlan, achieved_angles, plan_fields
 from bsdf_instrument.timing import (
@@ -259,8 +257,7 @@ def neighbour_error_rad(table: Any, fields: np.ndarray, method: str = "nearest",
     if table is None or len(table) < 2:
         return np.zeros(len(f)), 0.0
     angles, dists, loo_idx, loo_w = table.leave_one_out_neighbours(method)
-    key_d, _ = neighbour_index(field_keys(table.fields)).query(field_keys(f).reshape(-1, 6), k=1)
-    key_d = np.asarray(key_d, float).reshape(len(f))
+    key_d = table.key_distance(f)
     if rotations is not None and table_rotations is not None:
         loo_terms = np.column_stack([pose_reach(table_rotations, table_rotations, loo_idx, loo_w),
                                      dists**2])
