@@ -21,6 +21,7 @@ Everything is vectorised over leading axes: ``q (..., 6)``, poses ``R (..., 3, 3
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from functools import cached_property, lru_cache
 
@@ -520,14 +521,54 @@ def on_branch_one(model: ArmModel, R: Arr, p: Arr, branch_index: int, current: A
     th3 = th3 if el == 0 else -th3
     th2 = math.atan2(y, x) - math.atan2(a3 * math.sin(th3), a2 + a3 * math.cos(th3))
     th4 = th234 - th2 - th3
-    q = _wrap(np.array([th1, th2, th3, th4, th5, th6]))
-    if not bool(_verified(model, q, np.array(True), np.asarray(R, float), np.asarray(p, float))):
+    tau = 2 * math.pi
+    q = [math.pi - (math.pi - x) % tau for x in (th1, th2, th3, th4, th5, th6)]  # _wrap
+    Rq, pq = forward_one(model, q)
+    rerr = math.sqrt(sum((a - b) ** 2 for a, b in zip(
+        Rq, (r00, r01, r02, r10, r11, r12, r20, r21, r22), strict=True)))
+    perr = math.sqrt((pq[0] - px) ** 2 + (pq[1] - py) ** 2 + (pq[2] - pz) ** 2)
+    if not (perr <= SOLUTION_TOL_M and rerr <= SOLUTION_TOL_RAD):  # _verified
         return cur, False
-    cand = nearest_copy(q, cur, model if fold else None)
-    lo, hi = _limits(model)
-    if not bool(np.all((cand >= lo) & (cand <= hi))):
-        return cur, False
-    return cand, True
+    lo, hi = _limits_one(model)
+    cand = []
+    for j, (x, ref) in enumerate(zip(q, cur.tolist(), strict=True)):  # nearest_copy
+        c = x + tau * round((ref - x) / tau)
+        if fold:
+            c = c + tau if c < lo[j] else c
+            c = c - tau if c > hi[j] else c
+        if not lo[j] <= c <= hi[j]:
+            return cur, False
+        cand.append(c)
+    return np.array(cand), True
+
+
+def forward_one(model: ArmModel, q: Sequence[float]) -> tuple[tuple[float, ...],
+                                                              tuple[float, float, float]]:
+    """:func:`forward` for one joint vector in float arithmetic (the same column-by-column
+    composition, operation for operation): ``(R row-major (9,), p (3,))``. The one-move
+    paths (:func:`on_branch_one`'s verification, three per simulated move) pay ~10 µs here
+    against ~150 µs for numpy's per-call overhead on (6,) arrays."""
+    d, a, alpha, off = model.d, model.a, model.alpha, model.theta_offset
+    X = Y = Z = (0.0, 0.0, 0.0)
+    px = py = pz = 0.0
+    for i in range(6):
+        th = q[i] + off[i]
+        c, s = math.cos(th), math.sin(th)
+        if i == 0:  # the base frame is the identity
+            X, Y, Z = (c, s, 0.0), (-s, c, 0.0), (0.0, 0.0, 1.0)
+            px, py, pz = a[0] * c + d[0] * 0.0, a[0] * s + d[0] * 0.0, a[0] * 0.0 + d[0] * 1.0
+        else:
+            X, Y = ((X[0] * c + Y[0] * s, X[1] * c + Y[1] * s, X[2] * c + Y[2] * s),
+                    (Y[0] * c - X[0] * s, Y[1] * c - X[1] * s, Y[2] * c - X[2] * s))
+            px = px + d[i] * Z[0] + a[i] * X[0]
+            py = py + d[i] * Z[1] + a[i] * X[1]
+            pz = pz + d[i] * Z[2] + a[i] * X[2]
+        al = alpha[i]
+        if al != 0.0:
+            ca, sa = math.cos(al), math.sin(al)
+            Y, Z = ((Y[0] * ca + Z[0] * sa, Y[1] * ca + Z[1] * sa, Y[2] * ca + Z[2] * sa),
+                    (Z[0] * ca - Y[0] * sa, Z[1] * ca - Y[1] * sa, Z[2] * ca - Y[2] * sa))
+    return (X[0], Y[0], Z[0], X[1], Y[1], Z[1], X[2], Y[2], Z[2]), (px, py, pz)
 
 
 @dataclass(frozen=True, eq=False)
@@ -580,6 +621,13 @@ def follow_line(setup: ArmSetup, branch_index: int, R0: Arr, t0: Arr, R1: Arr, t
 @lru_cache(maxsize=64)
 def _nominal(model: ArmModel) -> bool:
     return model.is_nominal_structure
+
+
+@lru_cache(maxsize=64)
+def _limits_one(model: ArmModel) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """:func:`_limits` as float tuples (cached)."""
+    lo, hi = _limits(model)
+    return tuple(lo.tolist()), tuple(hi.tolist())
 
 
 @lru_cache(maxsize=64)

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from bsdf_instrument.kinematics import (
     ARMS,
     branch,
     forward,
+    forward_one,
     on_branch,
     on_branch_one,
     random_joints,
@@ -31,10 +34,12 @@ def test_on_branch_returns_the_pose_on_that_branch_nearest_the_current_joints(na
     assert np.all(branch(m, q2[ok2]) == other[ok2])
     for i in range(200):  # the scalar form is the same solution, to rounding
         for bb in (int(b[i]), int(other[i])):
-            qs, oks = on_branch_one(m, R[i], p[i], bb, cur[i])
-            qv, okv = on_branch(m, R[i], p[i], bb, cur[i])
-            assert oks == bool(okv)
-            np.testing.assert_allclose(qs, qv if oks else cur[i], atol=1e-12)
+            for fold in (True, False):
+                far = cur[i] + (0.0 if fold else 2.5)  # unfolded copies may pass a limit
+                qs, oks = on_branch_one(m, R[i], p[i], bb, far, fold=fold)
+                qv, okv = on_branch(m, R[i], p[i], bb, far, fold=fold)
+                assert oks == bool(okv)
+                np.testing.assert_allclose(qs, qv if oks else far, atol=1e-12)
 
 
 def test_a_pose_out_of_reach_is_refused_on_every_branch() -> None:
@@ -45,3 +50,17 @@ def test_a_pose_out_of_reach_is_refused_on_every_branch() -> None:
         assert not ok and np.array_equal(q, np.zeros(6))
         q1, ok1 = on_branch_one(m, np.eye(3), far, b, np.zeros(6))
         assert not ok1 and np.array_equal(q1, np.zeros(6))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from(list(ARMS)), st.lists(st.floats(-7.0, 7.0), min_size=6, max_size=6),
+       st.lists(st.floats(-0.01, 0.01), min_size=4, max_size=4))
+def test_forward_one_is_forward_in_float_arithmetic(name: str, q: list[float],
+                                                    dh: list[float]) -> None:
+    """The one-pose forward kinematics (on_branch_one's verification) is forward's
+    composition: equal to rounding on nominal and perturbed arms."""
+    m = ARMS[name].perturbed(dd=dh[0], da=dh[1], dalpha=dh[2], dtheta=dh[3])
+    R, p = forward(m, np.array(q))
+    R1, p1 = forward_one(m, q)
+    np.testing.assert_allclose(np.reshape(R1, (3, 3)), R, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(p1, p, rtol=0, atol=1e-14)
