@@ -208,7 +208,14 @@ def lambertian_relative_error(
     d_theta_s: ArrayLike,
     combine: str = "rss",
 ) -> float | np.ndarray:
-    """Eq. 5: tan θi·dθi + tan θs·dθs (``"sum"``), or their RSS (``"rss"``). Fraction."""
+    """Eq. 5: tan θi·dθi + tan θs·dθs (``"sum"``), or their RSS (``"rss"``). Fraction.
+    Four scalars take float arithmetic (the same terms: the acquire phase's per-point call)."""
+    args = (theta_i, theta_s, d_theta_i, d_theta_s)
+    if (combine in _COMBINE and all(type(x) in (float, int, np.float64) for x in args)
+            and all(0 <= t < math.pi / 2 for t in (theta_i, theta_s))):  # type: ignore[operator]
+        a = math.tan(theta_i) * d_theta_i  # type: ignore[arg-type,operator]
+        b = math.tan(theta_s) * d_theta_s  # type: ignore[arg-type,operator]
+        return math.sqrt(a * a + b * b) if combine == "rss" else abs(a) + abs(b)
     ti, ts = np.asarray(theta_i, float), np.asarray(theta_s, float)
     for name, t in (("theta_i", ti), ("theta_s", ts)):
         if np.any((t < 0) | (t >= math.pi / 2)):

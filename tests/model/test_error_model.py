@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from bsdf_instrument import error_model as em
 from bsdf_instrument.units import ARCSEC, from_arcsec, from_deg
@@ -151,3 +153,16 @@ def test_bad_combine_and_angles() -> None:
         em.lambertian_relative_error(0.1, 0.1, 1e-5, 1e-5, "max")
     with pytest.raises(ValueError, match="theta_i"):
         em.lambertian_relative_error(math.pi / 2, 0.1, 1e-5, 1e-5)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(0.0, 1.5), st.floats(0.0, 1.5), st.floats(-1e-3, 1e-3), st.floats(-1e-3, 1e-3),
+       st.sampled_from(["rss", "sum"]))
+def test_lambertian_error_of_scalars_is_the_array_formula(ti: float, ts: float, di: float,
+                                                          ds: float, combine: str) -> None:
+    """The float path the acquire phase takes per point gives eq. 5's array result."""
+    scalar = em.lambertian_relative_error(ti, ts, di, ds, combine)
+    array = em.lambertian_relative_error(np.array([ti]), np.array([ts]), np.array([di]),
+                                         np.array([ds]), combine)
+    assert isinstance(scalar, float)
+    assert scalar == pytest.approx(float(array[0]), rel=1e-14, abs=1e-300)
