@@ -19,7 +19,6 @@ import difflib
 import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from importlib.metadata import entry_points
 from typing import Any
 
 from drivers.clock import SYSTEM_CLOCK, Clock
@@ -97,6 +96,8 @@ def _load(path: str, *, what: str) -> type:
 
 
 def _entry_point_names() -> dict[str, str]:
+    from importlib.metadata import entry_points  # here: a built-in driver needs no metadata
+
     return {ep.name: ep.value for ep in entry_points(group=ENTRY_POINT_GROUP)}
 
 

@@ -32,17 +32,19 @@ from __future__ import annotations
 import logging
 import threading
 from collections.abc import Mapping
-from typing import Any
-
-from transitions import EventData, Machine
+from typing import TYPE_CHECKING, Any
 
 from drivers.clock import Clock
 from drivers.errors import BenchError
 from drivers.interfaces import Instrument
-from sequences import logs
 from sequences.faults import OperatorNeeded
 from sequences.phases.context import Aborted, PhaseRef, PhaseStep, RunContext
 from sequences.progress import ProgressBar
+
+# transitions and the run's logging (structlog, the store) are imported by the Sequencer's
+# methods: phase_refs and the tables serve the preflight (`run --dry-run`) without them
+if TYPE_CHECKING:
+    from transitions import EventData
 
 logging.getLogger("transitions").setLevel(logging.WARNING)
 
@@ -171,6 +173,10 @@ class Sequencer:
         hold_for_operator: bool = False,
         resume_after: str | None = None,
     ) -> None:
+        from transitions import Machine
+
+        from sequences import logs
+
         self.bench = bench
         self.sequence = sequence
         self.store = store
@@ -231,6 +237,8 @@ class Sequencer:
         self._abort.set()
         self._wake.set()
         if self.state not in ("idle", "safing", *OUTCOMES):
+            from sequences import logs
+
             logs.start_thread(self._stop_motion, name="abort-stop")
 
     # --- used by phases ----------------------------------------------------------------------
@@ -262,6 +270,8 @@ class Sequencer:
         """Run every phase in order; returns the final state (finished, aborted or faulted)."""
         if self.state != "idle":
             raise RuntimeError(f"a sequencer runs once; it is {self.state}")
+        from sequences import logs
+
         try:
             self.checkpoint()
             self.model.trigger("connect")
@@ -434,6 +444,8 @@ class Sequencer:
 
     # --- instruments -------------------------------------------------------------------------
     def _connect_instruments(self) -> None:
+        from sequences import logs
+
         for role, inst in self.instruments.items():
             self.checkpoint()
             with logs.bound(instrument=role):
@@ -467,6 +479,8 @@ class Sequencer:
     def _safe_instruments(self) -> list[str]:
         """Stop robot and stage and leave every instrument safe; never raises. Returns the
         roles safed without an error (those not connected count: they cannot move)."""
+        from sequences import logs
+
         self.log.info("safing_started", outcome=self.model.outcome)
         roles = [r for r in _SAFING_ORDER if r in self.instruments]
         roles += [r for r in self.instruments if r not in roles]

@@ -12,23 +12,25 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
-import inspect
 import json
-import logging
-import secrets
 import sys
 import threading
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 from drivers.clock import SYSTEM_CLOCK, Clock, ScaledClock
 from drivers.errors import ConfigurationError
-from drivers.interfaces import Instrument
-from sequences import logs, run_record
-from sequences.faults import FaultInjector, wrap_instruments
-from sequences.machine import Sequencer
+
+# The logging (structlog, the run store), the sequencer (transitions), the fault policies and
+# the instruments are imported where a run is built or executed, not here: `run --dry-run`,
+# `sequence check` and the facility tools need only bench_file/sequence_file/uses_twin and
+# start without them (tests/cli/test_startup_imports.py).
+if TYPE_CHECKING:
+    from drivers.interfaces import Instrument
+    from sequences.faults import FaultInjector
+    from sequences.machine import Sequencer
 
 DEFAULT_BENCH = "csl-config1"
 METADATA_FILE = "metadata.json"
@@ -71,6 +73,8 @@ def build_twin(bench: Any, seed: int, clock: Clock | None) -> Any:
     Uses ``sim.twin.build_twin`` when the twin package provides it, else builds
     :class:`sim.twin.physics.Twin` from the bench geometry, optics and twin parameters.
     """
+    import inspect
+
     try:
         from sim.twin import build_twin as twin_factory  # type: ignore[attr-defined]
     except ImportError:
@@ -97,6 +101,8 @@ def build_twin(bench: Any, seed: int, clock: Clock | None) -> Any:
 def default_seed(bench: Any) -> int:
     """The bench file's ``twin.seed`` (a shipped profile runs the same on every machine), else
     a random one; either way it is stored in the run's metadata."""
+    import secrets
+
     if "seed" in (bench.twin or {}):
         from sim.twin.params import from_bench
 
@@ -188,6 +194,8 @@ class RunOutcome:
 def _metadata(bench: Any, sequence: Any, seed: int, time_scale: float | None,
               run_dir: Path) -> dict[str, Any]:
     """What the store's ASTM metadata lacks: a unique run id and how to rebuild the twin."""
+    import secrets
+
     return {
         "run_id": f"{run_dir.name}-{secrets.token_hex(3)}",
         "twin": uses_twin(bench),
@@ -199,6 +207,8 @@ def _metadata(bench: Any, sequence: Any, seed: int, time_scale: float | None,
 def event_recorder(store: Any) -> Callable[..., None]:
     """Fault events into the run store and log.jsonl, with the phase and field of the moment."""
     import structlog
+
+    from sequences import logs
 
     log = logs.get_logger("sequences.faults")
 
@@ -237,6 +247,9 @@ def prepare_new(
     waits in-process for :meth:`Sequencer.resume` instead of ending the run ``paused``."""
     from bsdf_instrument.config import load_bench, load_sequence
     from bsdf_instrument.store import RunLock, RunStore
+    from sequences import run_record
+    from sequences.faults import wrap_instruments
+    from sequences.machine import Sequencer
     from sequences.preflight import refuse_violations, run_preflight
 
     seq_path = sequence_file(sequence_path)
@@ -328,6 +341,8 @@ def prepare_resume(
     stop is reset on connection. ``wal_merged``: accept a killed run whose WAL an SQLite tool
     merged into run.sqlite, once checked (:meth:`RunStore.open`)."""
     from bsdf_instrument.store import RunLock, RunStore, make_reserve, require_writable
+    from sequences.faults import wrap_instruments
+    from sequences.machine import Sequencer
 
     run_dir = Path(run_dir)
     if not (run_dir / "run.sqlite").exists():
@@ -420,6 +435,7 @@ def _verified_files(run_dir: Path, metadata: Mapping[str, Any], store: Any) -> t
     finished or they, a lent calibration or the stored points differ from what the run
     started with (:func:`sequences.run_record.verify_resume`)."""
     from bsdf_instrument.config import load_bench, load_sequence
+    from sequences import run_record
 
     if store.status == "finished":
         raise ConfigurationError("this run is already finished", file=str(run_dir),
@@ -460,6 +476,8 @@ def execute(prepared: PreparedRun, *, console: IO[str] | None = sys.stderr,
             verbose: bool = False) -> RunOutcome:
     """Run the sequencer inside the run's logging; return the outcome and the summary.
     ``verbose``: the console shows the info events too (connections, transitions, reference)."""
+    import logging
+
     try:
         return _execute(prepared, console, logging.INFO if verbose else logging.WARNING)
     finally:
@@ -468,6 +486,8 @@ def execute(prepared: PreparedRun, *, console: IO[str] | None = sys.stderr,
 
 
 def _execute(prepared: PreparedRun, console: IO[str] | None, console_level: int) -> RunOutcome:
+    from sequences import logs
+
     store = prepared.store
     seq = prepared.sequencer
     with logs.run_logging(prepared.run_dir, store.run_id, console=console,
@@ -497,6 +517,8 @@ def _execute(prepared: PreparedRun, console: IO[str] | None, console_level: int)
 
 
 def _json_safe(d: Mapping[str, Any]) -> dict[str, Any]:
+    from sequences import logs
+
     return json.loads(json.dumps(dict(d), default=logs.json_default))
 
 

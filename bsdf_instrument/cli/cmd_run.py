@@ -66,11 +66,11 @@ def dry_run(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.dry_run:  # before the run's imports (logging, sequencer, store): it needs none
+        return dry_run(args)
     from sequences.runner import execute, interrupt_aborts, prepare_new
     from sequences.summary import exit_code, format_summary
 
-    if args.dry_run:
-        return dry_run(args)
     if args.json:
         from drivers.errors import ConfigurationError
 

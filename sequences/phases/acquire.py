@@ -46,7 +46,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -71,7 +71,7 @@ from bsdf_instrument.timing import (
 from bsdf_instrument.uncertainty import point_budget
 from bsdf_instrument.units import ARCSEC
 from drivers.errors import CalibrationError, ConfigurationError
-from sequences import logs
+from sequences import lazy
 from sequences.phases import bench_facts, calibration_source, closed_loop
 from sequences.phases.common import (
     motion_guard,
@@ -82,6 +82,11 @@ from sequences.phases.common import (
     robot_joints,
 )
 from sequences.phases.context import PhaseRef, RunContext
+
+if TYPE_CHECKING:
+    from sequences import logs
+else:  # the run's logging (structlog) on first use: the preflight plans without it
+    logs = lazy.module("sequences.logs")
 
 DARK_BETA_DEG = 90.0
 #: sec. 4.2 inputs when the bench does not state its own: ε_theo 3", l = 2 m, A* = 20 µm, L = 2 m

@@ -19,7 +19,7 @@ import contextlib
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,8 +41,13 @@ from bsdf_instrument.limits import (
 )
 from drivers.errors import BeamBroken, ConfigurationError, LimitViolation, MeasurementError
 from drivers.interfaces import Pose
-from sequences import logs
+from sequences import lazy
 from sequences.phases.context import RunContext
+
+if TYPE_CHECKING:
+    from sequences import logs
+else:  # the run's logging (structlog) on first use: the preflight plans without it
+    logs = lazy.module("sequences.logs")
 
 Arr = NDArray[np.float64]
 BEAM_RETRIES = 3

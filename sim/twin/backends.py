@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -43,8 +43,10 @@ from drivers.interfaces import (
 )
 from drivers.registry import DriverContext
 from sim.twin import timing
-from sim.twin.physics import Twin
 from sim.twin.profile import shipped_profiles
+
+if TYPE_CHECKING:  # the twin's physics is built by from_config: resolving a driver needs none
+    from sim.twin.physics import Twin
 
 IDENTITY_VENDOR = "bsdf-instrument twin"
 
@@ -60,6 +62,8 @@ class _SimBase:
         twin = context.twin
         opts = dict(options)
         if twin is None:
+            from sim.twin.physics import Twin
+
             profile = opts.pop("profile", None) or shipped_profiles()[0]
             twin = Twin.from_profile(profile, clock=context.clock)
         else:
