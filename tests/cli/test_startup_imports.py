@@ -52,3 +52,25 @@ def test_dry_run_imports_no_scipy_or_matplotlib():
     assert "numpy" in mods and "bsdf_instrument.ordering" in mods  # it did plan and order
     assert not {"scipy", "matplotlib"} & _top(mods), sorted(
         m for m in mods if m.split(".")[0] in ("scipy", "matplotlib"))[:10]
+
+
+#: what a run needs and the dry run does not: the run's logging (structlog, and rich through
+#: it), the state machine, the run store (SQLite) and the twin's physics (the sim drivers are
+#: resolved, not built)
+RUN_ONLY = ("structlog", "rich", "transitions", "sqlite3", "bsdf_instrument.store",
+            "sequences.logs", "sim.twin.physics", "importlib.metadata")
+
+
+def test_dry_run_imports_none_of_the_run_machinery():
+    rc, mods = _imported(["run", "demo", "--dry-run"])
+    assert rc == 0
+    assert "sequences.phases.acquire" in mods  # it ordered through the acquire phase's code
+    assert "sequences.machine" in mods  # and walked the phases (phase_refs)
+    assert not set(RUN_ONLY) & mods, sorted(set(RUN_ONLY) & mods)
+    assert not {"event_model", "bluesky", "tiled", "bokeh"} & _top(mods)
+
+
+def test_sequence_check_imports_none_of_the_run_machinery():
+    rc, mods = _imported(["sequence", "check", "demo"])
+    assert rc == 0
+    assert not set(RUN_ONLY) & mods, sorted(set(RUN_ONLY) & mods)
