@@ -27,6 +27,7 @@ import logging
 import os
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterator, MutableMapping
 from pathlib import Path
 from typing import IO, Any
@@ -78,7 +79,25 @@ def _standard_keys(
 _LEVELS = {"debug": logging.DEBUG, "info": logging.INFO, "warning": logging.WARNING,
            "warn": logging.WARNING, "error": logging.ERROR, "exception": logging.ERROR,
            "critical": logging.CRITICAL, "fatal": logging.CRITICAL}
-_TIMESTAMPER = structlog.processors.TimeStamper(fmt="iso", utc=True)
+_STAMP_SECOND: tuple[int, str] = (-1, "")  # the last whole second formatted, and its text
+
+
+def _timestamp(_logger: object, _name: str, event_dict: MutableMapping[str, Any]
+               ) -> MutableMapping[str, Any]:
+    """``timestamp``: UTC ISO 8601 with microseconds and ``Z``, as structlog's
+    ``TimeStamper(fmt="iso", utc=True)`` writes it (no fraction when it is zero), with the
+    date and time of day formatted once per second (~5 µs against ~30 µs a record)."""
+    global _STAMP_SECOND
+    ns = time.time_ns()
+    sec, us = divmod(ns // 1000, 1_000_000)
+    last, text = _STAMP_SECOND
+    if sec != last:
+        text = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(sec))
+        _STAMP_SECOND = (sec, text)
+    event_dict["timestamp"] = f"{text}.{us:06d}Z" if us else f"{text}Z"
+    return event_dict
+
+
 
 
 class _Output:
@@ -339,7 +358,7 @@ def configure() -> None:
                 structlog.contextvars.merge_contextvars,
                 structlog.processors.add_log_level,
                 _add_logger_name,
-                _TIMESTAMPER,
+                _timestamp,
                 _standard_keys,
                 _dispatch,  # must be last
             ],

@@ -50,3 +50,26 @@ def test_multiline_values_stay_on_one_line() -> None:
     line = logs.console_line({"level": "error", "event": "fault", "detail": "a\nb",
                               "hint": "check\nit"})
     assert "\n" not in line and line == "error fault: detail a b (check it)"
+
+
+def test_the_log_timestamp_is_structlogs_iso_utc_format(monkeypatch: object) -> None:
+    """The run log's timestamp (formatted once per second) reads as structlog's
+    ``TimeStamper(fmt="iso", utc=True)``: microseconds, ``Z``, no fraction when it is zero."""
+    import datetime as dt
+    import time
+
+    import structlog
+
+    ref = structlog.processors.TimeStamper(fmt="iso", utc=True)
+    for ns in (1_797_000_000_123_456_789, 1_797_000_000_000_000_000, 1_797_000_001_000_999_000,
+               1_797_000_001_999_999_999):
+        monkeypatch.setattr(time, "time_ns", lambda ns=ns: ns)  # type: ignore[attr-defined]
+        got = logs._timestamp(None, "", {})["timestamp"]
+        when = dt.datetime.fromtimestamp(ns // 1000 / 1e6, dt.UTC)
+        want = when.isoformat().replace("+00:00", "Z")
+        assert got == want
+        assert dt.datetime.fromisoformat(got.replace("Z", "+00:00")) == when
+    monkeypatch.undo()  # type: ignore[attr-defined]
+    ours = dt.datetime.fromisoformat(logs._timestamp(None, "", {})["timestamp"][:-1])
+    theirs = dt.datetime.fromisoformat(ref(None, "", {})["timestamp"][:-1])
+    assert abs((theirs - ours).total_seconds()) < 1.0
