@@ -18,13 +18,16 @@ mass plus the bench's payload; k_i = max effort_i / ``robot.joint_deflection_arc
 not publish joint stiffness: the deflection of a strain-wave joint at its rated torque is the
 assumption). See docs/twin.md "The arm".
 
-Vectorised over a leading pose axis (a move is a batch of one).
+Vectorised over a leading pose axis; one move (a batch of one) takes the Python-float path
+(:meth:`ArmErrorModel.actual_one`: the same formulas in scalar arithmetic, no numpy call per
+link — numpy's per-call cost was most of a move's).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -84,6 +87,80 @@ def gravity_torques(model: ArmModel, q: Arr, masses: Arr, coms: Arr, payload_kg:
     oi, z = o[:, :6], R[:, :6, :, 2]  # joint i's axis point (frame i−1 origin) and axis
     return (z[..., 1] * (S[..., 0] - oi[..., 0] * W)
             - z[..., 0] * (S[..., 1] - oi[..., 1] * W))
+
+
+Vec = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class _Chain:
+    """One arm's DH parameters as Python floats (cos and sin of each twist precomputed) for
+    the one-pose path."""
+
+    d: tuple[float, ...]
+    a: tuple[float, ...]
+    theta_offset: tuple[float, ...]
+    twist: tuple[tuple[float, float] | None, ...]  # (cos α, sin α), None where α = 0
+
+    @classmethod
+    def of(cls, model: ArmModel) -> _Chain:
+        return cls(model.d, model.a, model.theta_offset,
+                   tuple(None if al == 0.0 else (math.cos(al), math.sin(al))
+                         for al in model.alpha))
+
+    def frames(self, q: list[float]) -> list[tuple[Vec, Vec, Vec, Vec]]:
+        """The frames after each link, (X, Y, Z axes, origin) in the base frame: the steps of
+        :func:`bsdf_instrument.kinematics.forward` (column by column) in Python floats."""
+        out: list[tuple[Vec, Vec, Vec, Vec]] = []
+        X = Y = Z = p = (0.0, 0.0, 0.0)
+        for i in range(6):
+            th = q[i] + self.theta_offset[i]
+            c, s = math.cos(th), math.sin(th)
+            di, ai = self.d[i], self.a[i]
+            if i == 0:  # the base frame is the identity
+                X, Y, Z = (c, s, 0.0), (-s, c, 0.0), (0.0, 0.0, 1.0)
+                p = (ai * X[0] + di * Z[0], ai * X[1] + di * Z[1], ai * X[2] + di * Z[2])
+            else:
+                X, Y = ((X[0] * c + Y[0] * s, X[1] * c + Y[1] * s, X[2] * c + Y[2] * s),
+                        (Y[0] * c - X[0] * s, Y[1] * c - X[1] * s, Y[2] * c - X[2] * s))
+                p = (p[0] + di * Z[0] + ai * X[0], p[1] + di * Z[1] + ai * X[1],
+                     p[2] + di * Z[2] + ai * X[2])
+            tw = self.twist[i]
+            if tw is not None:
+                ca, sa = tw
+                Y, Z = ((Y[0] * ca + Z[0] * sa, Y[1] * ca + Z[1] * sa, Y[2] * ca + Z[2] * sa),
+                        (Z[0] * ca - Y[0] * sa, Z[1] * ca - Y[1] * sa, Z[2] * ca - Y[2] * sa))
+            out.append((X, Y, Z, p))
+        return out
+
+
+def _gravity_torques_1(chain: _Chain, q: list[float], weights: tuple[float, ...],
+                       coms: tuple[Vec, ...]) -> list[float]:
+    """:func:`gravity_torques` of one joint vector in Python floats: ``weights`` (7, N) and
+    ``coms`` (7, in the frame each body rides in: links 1–6, then the payload on frame 6)."""
+    F = chain.frames(q)
+    # the bodies' weighted centres w_k·p_k, p_k = o + X·cx + Y·cy + Z·cz in the base frame
+    wp = []
+    for k in range(7):
+        X, Y, Z, o = F[min(k, 5)]
+        cx, cy, cz = coms[k]
+        w = weights[k]
+        wp.append(((o[0] + (X[0] * cx + Y[0] * cy + Z[0] * cz)) * w,
+                   (o[1] + (X[1] * cx + Y[1] * cy + Z[1] * cz)) * w))
+    # suffix sums from the flange down (the order of the vectorised cumsum), torque of joint i
+    # about the axis z of frame i−1 through its origin
+    tau = [0.0] * 6
+    sx = sy = sw = 0.0
+    for k in range(6, -1, -1):
+        sx, sy, sw = sx + wp[k][0], sy + wp[k][1], sw + weights[k]
+        if k < 6:
+            if k == 0:
+                zx, zy, ox, oy = 0.0, 0.0, 0.0, 0.0
+            else:
+                _, _, Z, o = F[k - 1]
+                zx, zy, ox, oy = Z[0], Z[1], o[0], o[1]
+            tau[k] = zy * (sx - ox * sw) - zx * (sy - oy * sw)
+    return tau
 
 
 @dataclass(frozen=True)
@@ -249,12 +326,51 @@ class ArmErrorModel:
 
     def actual(self, q: Arr, rng: np.random.Generator | None) -> tuple[Arr, Arr]:
         """Actual flange poses (S1) at commanded joints ``q (N, 6)``: the systematic pose and a
-        fresh non-repeatable error per pose from ``rng`` (None: systematic only)."""
-        R, t = self.reached(np.asarray(q, float).reshape(-1, 6))
+        fresh non-repeatable error per pose from ``rng`` (None: systematic only). One pose
+        takes :meth:`actual_one`."""
+        q = np.asarray(q, float).reshape(-1, 6)
+        if len(q) == 1:
+            R1, t1 = self.actual_one(q[0], rng)
+            return R1[None], t1[None]
+        R, t = self.reached(q)
         if rng is None:
             return R, t
         w = rng.normal(scale=self.repeat_rot_rad, size=(len(R), 3))
         d = rng.normal(scale=self.repeat_pos_m, size=(len(R), 3))
-        # one move (a batch of one): the Python-float exponential, not the stacked one
-        E = so3.rotvec_to_matrix(w[0])[None] if len(R) == 1 else so3.rotvec_to_matrix(w)
-        return E @ R, t + d
+        return so3.rotvec_to_matrix(w) @ R, t + d
+
+    # -- one move in Python floats --------------------------------------------------------------
+    @cached_property
+    def _one(self) -> tuple[_Chain, _Chain, tuple[float, ...], tuple[Vec, ...],
+                            tuple[float, ...], list[list[float]], list[float]]:
+        """The constants of :meth:`actual_one`: the nominal and true chains, the bodies'
+        weights and centres of mass (links, then the payload), the compliance, the base."""
+        s = self.setup
+        weights = tuple((np.concatenate([self.masses, [s.payload_kg]]) * G).tolist())
+        coms = tuple(tuple(c) for c in np.vstack([np.asarray(self.coms, float),
+                                                  np.asarray(s.payload_cog_m, float)]).tolist())
+        return (_Chain.of(s.model), _Chain.of(self.true_model), weights, coms,
+                tuple(np.asarray(self.compliance_rad_per_nm, float).tolist()),
+                np.asarray(s.base_in_s1_rotation, float).tolist(),
+                np.asarray(s.base_in_s1_origin, float).tolist())
+
+    def actual_one(self, q: Arr, rng: np.random.Generator | None) -> tuple[Arr, Arr]:
+        """:meth:`actual` of one commanded joint vector ``q (6,)`` in Python floats (the
+        per-move path): ``(R (3, 3), t (3,))``, the same draws from ``rng``. The same
+        formulas as :meth:`reached` (deflection, true forward kinematics, the base in S1) to
+        rounding (tests/twin/test_arm_one.py)."""
+        nominal, true, weights, coms, comp, Rb, ob = self._one
+        qc = [float(x) for x in q]
+        tau = _gravity_torques_1(nominal, qc, weights, coms)
+        X, Y, Z, p = true.frames([qc[i] + tau[i] * comp[i] for i in range(6)])[-1]
+        # R = Rb·[X Y Z], t = Rb·p + ob
+        R = [[r[0] * C[0] + r[1] * C[1] + r[2] * C[2] for C in (X, Y, Z)] for r in Rb]
+        t = [r[0] * p[0] + r[1] * p[1] + r[2] * p[2] + o for r, o in zip(Rb, ob, strict=True)]
+        if rng is None:
+            return np.array(R), np.array(t)
+        w = rng.normal(scale=self.repeat_rot_rad, size=3)
+        d = rng.normal(scale=self.repeat_pos_m, size=3)
+        E = so3.rotvec_matrix_1(*w.tolist())
+        cols = list(zip(*R, strict=True))
+        return (np.array([[e[0] * c[0] + e[1] * c[1] + e[2] * c[2] for c in cols] for e in E]),
+                np.array(t) + d)

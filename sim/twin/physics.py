@@ -357,7 +357,8 @@ class Twin:
             R, t = self.robot_model.actual(cmd.rotation[None], cmd.origin[None], rng)
         else:
             assert self.joints is not None
-            R, t = self.arm.actual(self.joints[None], rng)
+            R1, t1 = self.arm.actual_one(self.joints, rng)
+            return Frame(R1, t1, "S2", "S1")
         return Frame(R[0], t[0], "S2", "S1")
 
     def reachable(self, cmd: Frame) -> bool:
