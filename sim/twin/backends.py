@@ -537,13 +537,19 @@ class SimRadiometer(_SimBase, Radiometer):
             rng_a = self.range_a or model.auto_range(self.twin.detector_current())
             self.twin.clock.sleep(timing.radiometer_read_s(self.twin.params.radiometer, n,
                                                            self.nplc))
-            values = self.twin.radiometer_samples(n, rng_a, self.nplc, self.zeroed)
-            over = bool(np.any(model.overflowed(values, rng_a))) or "overflow" in self._armed
+            if n == 1:  # one reading (the per-point path): Python floats, the same bits
+                value = self.twin.radiometer_sample_1(rng_a, self.nplc, self.zeroed)
+                mean, std = value, 0.0
+                over = abs(value) > model.params.overrange_rel * rng_a
+            else:
+                values = self.twin.radiometer_samples(n, rng_a, self.nplc, self.zeroed)
+                mean, std = float(values.mean()), float(values.std(ddof=1))
+                over = bool(np.any(model.overflowed(values, rng_a)))
+            over = over or "overflow" in self._armed
             self._armed.discard("overflow")
             if over:
                 raise RadiometerOverflow(f"reading above the {rng_a:.0e} A range",
                                          instrument=self.name, address=self.address,
                                          hint="use a larger range or auto-range")
-            return RadiometerReading(float(values.mean()), float(values.std(ddof=1)) if n > 1
-                                     else 0.0, n, False, self.twin.clock.monotonic(),
+            return RadiometerReading(mean, std, n, False, self.twin.clock.monotonic(),
                                      self.range_a)

@@ -156,6 +156,7 @@ class Twin:
         self.optics = optics
         self.bsdf = sample_bsdf(p.sample)
         self.reading = ReadingModel(p.radiometer)
+        self._sigma: dict[tuple[float, float], float] = {}
         self._build_truth()
         self._build_robot()
         self.flange_cmd: Frame = self.geometry.home
@@ -567,4 +568,24 @@ class Twin:
         value = i0 * (1 + src_noise) + p.radiometer.dark_a
         if not zero_corrected:
             value = value + p.radiometer.offset_a
-        return value + rng.normal(scale=self.reading.sigma(range_a, nplc), size=n)
+        return value + rng.normal(scale=self._reading_sigma(range_a, nplc), size=n)
+
+    def radiometer_sample_1(self, range_a: float, nplc: float, zero_corrected: bool) -> float:
+        """:meth:`radiometer_samples` of one reading in Python floats (the per-point path): the
+        same draws from the same streams, the same operations, the same bits."""
+        p = self.params
+        rng = self.rng["radiometer"]
+        i0 = self.detector_current()
+        value = i0 * (1.0 + float(self.rng["source"].normal(scale=p.source.noise_rel))) \
+            + p.radiometer.dark_a
+        if not zero_corrected:
+            value = value + p.radiometer.offset_a
+        return value + float(rng.normal(scale=self._reading_sigma(range_a, nplc)))
+
+    def _reading_sigma(self, range_a: float, nplc: float) -> float:
+        """:meth:`ReadingModel.sigma`, remembered per (range, NPLC): a reading's noise."""
+        key = (range_a, nplc)
+        sigma = self._sigma.get(key)
+        if sigma is None:
+            sigma = self._sigma[key] = self.reading.sigma(range_a, nplc)
+        return sigma
