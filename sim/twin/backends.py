@@ -21,7 +21,6 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from bsdf_instrument.frames import Frame
-from bsdf_instrument.timing import rotation_angle_between
 from drivers.errors import (
     BeamBroken,
     ConfigurationError,
@@ -266,9 +265,6 @@ class SimRobot(_SimBase, RobotController):
                                   address=self.address, hint="power_on() first")
             start = self.twin.flange_cmd
             target = Frame(pose.rotation, pose.translation, "S2", "S1")
-            # trace(R_startᵀ R_target) = Σ R_start ∘ R_target: the geodesic angle without a matmul
-            cos_angle = (float(np.vdot(start.rotation, target.rotation)) - 1.0) / 2.0
-            angle = math.acos(min(1.0, max(-1.0, cos_angle)))
             step = target.origin - start.origin
             dist = math.sqrt(float(step @ step))
             rp = self.twin.params.robot
@@ -277,7 +273,7 @@ class SimRobot(_SimBase, RobotController):
             if arm is not None:  # the controller's IK on its branch, timed in joint space
                 q = self._joints_for(target, near)
                 # the time model's accurate angle (acos loses 1e-8 rad near 0: a null move)
-                exact = float(rotation_angle_between(start.rotation, target.rotation))
+                exact = timing.rotation_angle_1(start.rotation, target.rotation)
                 assert self.twin.joints is not None
                 dq = q - self.twin.joints
                 moved = bool(timing.robot_move_s(rp, exact, dist) > 0) or bool(
@@ -290,6 +286,9 @@ class SimRobot(_SimBase, RobotController):
                     scale = speed / math.radians(rp.joint_speed_deg_s)
                 duration = timing.robot_joint_move_s(rp, arm, dq, moved, scale)
             else:
+                # trace(R_startᵀ R_target) = Σ R_start ∘ R_target: the angle without a matmul
+                cos_angle = (float(np.vdot(start.rotation, target.rotation)) - 1.0) / 2.0
+                angle = math.acos(min(1.0, max(-1.0, cos_angle)))
                 if speed is not None:
                     rp = type(rp)(**{**rp.__dict__, "linear_speed_m_s": speed})
                 duration = float(timing.robot_move_s(rp, angle, dist))

@@ -46,6 +46,7 @@ from bsdf_instrument.timing import (
     DEFAULT_TIME_MODEL,
     BenchTimeModel,
     joint_move_time,
+    joint_speeds,
     robot_time_for,
     stage_move_time,
 )
@@ -146,19 +147,63 @@ def _trapezoid_1(distance: float, speed: float, accel: float) -> float:
     return 2.0 * math.sqrt(d / accel) if d < speed * speed / accel else d / speed + speed / accel
 
 
-def robot_joint_move_s(p: RobotParams, arm: ArmSetup, dq: ArrayLike, moved: bool = True,
-                       speed_scale: float = 1.0) -> float:
-    """Move time of the twin's arm for joint steps ``dq (6,)``: the slowest joint's trapezoid
-    (:func:`bsdf_instrument.timing.joint_move_time`) + settle; 0 when nothing moves.
-    ``speed_scale`` scales the joint speed cap (a move's speed over ``robot.linear_speed_m_s``,
-    as a speed slider)."""
-    if not moved:
-        return 0.0
+@lru_cache(maxsize=64)
+def _joint_profile(p: RobotParams, arm: ArmSetup, speed_scale: float
+                   ) -> tuple[BenchTimeModel, tuple[float, ...], float]:
+    """The arm's time model at ``speed_scale``, its joint speed limits and acceleration as
+    Python floats (:func:`_joint_move_1`)."""
     m = _arm_model(p, arm)
     if speed_scale != 1.0:
         m = dataclasses.replace(m, robot_joint_speed_rad_s=m.robot_joint_speed_rad_s
                                 * float(speed_scale))
-    return float(joint_move_time(np.asarray(dq, float), m)) + m.robot_settle_s
+    return m, tuple(joint_speeds(m).tolist()), float(m.robot_joint_accel_rad_s2)
+
+
+def _joint_move_1(dq: list[float], speeds: tuple[float, ...], acc: float) -> float:
+    """:func:`bsdf_instrument.timing.joint_move_time` of one finite joint step in Python
+    floats: the same IEEE operations per joint, so the same bits."""
+    t = 0.0
+    for x, v in zip(dq, speeds, strict=True):
+        d = abs(x)
+        tj = 2.0 * math.sqrt(d / acc) if d < v * v / acc else d / v + v / acc
+        if tj > t:
+            t = tj
+    return t
+
+
+def robot_joint_move_s(p: RobotParams, arm: ArmSetup, dq: ArrayLike, moved: bool = True,
+                       speed_scale: float = 1.0) -> float:
+    """Move time of the twin's arm for joint steps ``dq (6,)``: the slowest joint's trapezoid
+    (:func:`bsdf_instrument.timing.joint_move_time`, a finite step in Python floats, the same
+    bits) + settle; 0 when nothing moves. ``speed_scale`` scales the joint speed cap (a move's
+    speed over ``robot.linear_speed_m_s``, as a speed slider)."""
+    if not moved:
+        return 0.0
+    m, speeds, acc = _joint_profile(p, arm, float(speed_scale))
+    step = np.asarray(dq, float).tolist()
+    if len(step) != len(speeds) or not all(map(math.isfinite, step)):
+        return float(joint_move_time(np.asarray(dq, float), m)) + m.robot_settle_s
+    return _joint_move_1(step, speeds, acc) + m.robot_settle_s
+
+
+def rotation_angle_1(Ra: ArrayLike, Rb: ArrayLike) -> float:
+    """:func:`bsdf_instrument.timing.rotation_angle_between` of one pair of rotations in Python
+    floats (the twin's per-move path; equal to rounding): the geodesic angle, accurate near 0
+    and π."""
+    (a0, a1, a2), (a3, a4, a5), (a6, a7, a8) = np.asarray(Ra, float).tolist()
+    (b0, b1, b2), (b3, b4, b5), (b6, b7, b8) = np.asarray(Rb, float).tolist()
+    # M = Raᵀ·Rb: the entries the angle needs
+    m00 = a0 * b0 + a3 * b3 + a6 * b6
+    m11 = a1 * b1 + a4 * b4 + a7 * b7
+    m22 = a2 * b2 + a5 * b5 + a8 * b8
+    m01 = a0 * b1 + a3 * b4 + a6 * b7
+    m10 = a1 * b0 + a4 * b3 + a7 * b6
+    m02 = a0 * b2 + a3 * b5 + a6 * b8
+    m20 = a2 * b0 + a5 * b3 + a8 * b6
+    m12 = a1 * b2 + a4 * b5 + a7 * b8
+    m21 = a2 * b1 + a5 * b4 + a8 * b7
+    s = 0.5 * math.sqrt((m21 - m12) ** 2 + (m02 - m20) ** 2 + (m10 - m01) ** 2)
+    return math.atan2(s, 0.5 * (m00 + m11 + m22 - 1.0))
 
 
 def stage_move_s(p: DetectorParams, delta_rad: ArrayLike) -> np.ndarray:
