@@ -87,6 +87,14 @@ def _rotate(axis: tuple[float, float, float], angle: float,
             vz * c + (kx * vy - ky * vx) * s + kz * d)
 
 
+def _mul_t(M: list[list[float]], v: tuple[float, float, float] | list[float]
+           ) -> tuple[float, float, float]:
+    """Mᵀ·v of a 3×3 matrix (rows as lists) and a 3-vector, in Python floats."""
+    (a, b, c), (d, e, f), (g, h, i) = M
+    x, y, z = v
+    return (a * x + d * y + g * z, b * x + e * y + h * z, c * x + f * y + i * z)
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class TrueState:
     """The truth of one (actual flange pose, commanded β) state, computed once: the true field
@@ -245,7 +253,9 @@ class Twin:
         self._u0_t = tuple(float(x) for x in self.u0_true)
         self._wobble_rad = d.wobble_arcsec * ARCSEC
         self._wobble_phase = math.radians(d.wobble_phase_deg)
-        self._s3_fixed = (self.s1_true.rotation, self.s1_true.origin, self.tool_true.rotation)
+        R1 = self.s1_true.rotation.tolist()
+        self._s3_rows = (R1, self.tool_true.rotation.tolist(),
+                         _mul_t(R1, tuple(self.incident_true.tolist())))
         self._state: TrueState | None = None
     def _build_robot(self) -> None:
         """The robot's error model: the arm (``robot.error_model`` arm, or auto on a bench with
@@ -514,11 +524,13 @@ class Twin:
             st = self._state
             if st is not None and st.flange is fl and st.beta_cmd == b:
                 return st
-            R1, _, Rt = self._s3_fixed
-            R3t = (R1 @ fl.rotation @ Rt).T
+            # the directions in S3: R3ᵀ·v with R3 = R1·R_fl·R_tool, as Python floats (R1ᵀ of
+            # the fixed incident direction once)
+            R1, Rt, inc_s1 = self._s3_rows
+            F = fl.rotation.tolist()
             obs = self._observation_scalar(b)
-            v_obs = R3t @ np.array(obs)
-            ti, pi, ts, ps = angles_from_unit_vectors(R3t @ self.incident_true, v_obs)
+            ti, pi, ts, ps = angles_from_unit_vectors(
+                _mul_t(Rt, _mul_t(F, inc_s1)), _mul_t(Rt, _mul_t(F, _mul_t(R1, obs))))
             lit = ti < math.pi / 2 and ts < math.pi / 2
             parked = self._parked(fl)
             inc = self.incident_true

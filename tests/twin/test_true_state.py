@@ -70,3 +70,26 @@ def test_the_state_is_computed_once_and_recomputed_after_a_move() -> None:
     assert parked is not second and parked.parked and tw.parked
     tw.beta_cmd = 0.0  # parked, looking into the beam: the direct source current
     assert tw.true_state().sees_beam and tw.detector_current() == tw.source_signal()
+
+
+def test_state_directions_in_python_floats_are_the_matrix_products() -> None:
+    """The per-state truth turns the directions into S3 with Python floats (R1ᵀ of the incident
+    direction once): the angles of the matrix formulation R3 = R1·R_fl·R_tool to rounding, over
+    random flange poses and β."""
+    from bsdf_instrument import so3
+    from sim.twin.optics import angles_from_unit_vectors
+
+    tw = _twin()
+    rng = np.random.default_rng(8)
+    home = tw.geometry.home
+    for k in range(300):
+        w = rng.normal(scale=0.3 if k % 2 else 3.0, size=3)
+        fl = Frame(so3.rotvec_to_matrix(w) @ home.rotation, home.origin, "S2", "S1")
+        tw.flange_actual, tw.beta_cmd = fl, float(rng.uniform(-3, 3))
+        R3t = (tw.s1_true.rotation @ fl.rotation @ tw.tool_true.rotation).T
+        ref = angles_from_unit_vectors(R3t @ tw.incident_true,
+                                       R3t @ np.array(tw._observation_scalar(tw.beta_cmd)))
+        got = tw.true_state().angles
+        np.testing.assert_allclose(got[0::2], ref[0::2], rtol=0, atol=1e-13)  # θ
+        d_phi = (np.subtract(got[1::2], ref[1::2]) + math.pi) % (2 * math.pi) - math.pi
+        np.testing.assert_allclose(d_phi, 0.0, atol=1e-12)  # φ (any turn; 1e-12 at θ ≈ 0)
