@@ -112,25 +112,27 @@ class _Chain:
         """The frames after each link, (X, Y, Z axes, origin) in the base frame: the steps of
         :func:`bsdf_instrument.kinematics.forward` (column by column) in Python floats."""
         out: list[tuple[Vec, Vec, Vec, Vec]] = []
-        X = Y = Z = p = (0.0, 0.0, 0.0)
-        for i in range(6):
-            th = q[i] + self.theta_offset[i]
-            c, s = math.cos(th), math.sin(th)
-            di, ai = self.d[i], self.a[i]
-            if i == 0:  # the base frame is the identity
-                X, Y, Z = (c, s, 0.0), (-s, c, 0.0), (0.0, 0.0, 1.0)
-                p = (ai * X[0] + di * Z[0], ai * X[1] + di * Z[1], ai * X[2] + di * Z[2])
+        cos, sin = math.cos, math.sin
+        # the base frame is the identity: X = (1, 0, 0), Y = (0, 1, 0), Z = (0, 0, 1), p = 0
+        x0 = x1 = x2 = y0 = y1 = y2 = z0 = z1 = z2 = p0 = p1 = p2 = 0.0
+        for i, (th0, di, ai, tw) in enumerate(zip(self.theta_offset, self.d, self.a,
+                                                   self.twist, strict=True)):
+            th = q[i] + th0
+            c, s = cos(th), sin(th)
+            if i == 0:
+                x0, x1, x2, y0, y1, y2, z0, z1, z2 = c, s, 0.0, -s, c, 0.0, 0.0, 0.0, 1.0
+                p0, p1, p2 = ai * x0 + di * z0, ai * x1 + di * z1, ai * x2 + di * z2
             else:
-                X, Y = ((X[0] * c + Y[0] * s, X[1] * c + Y[1] * s, X[2] * c + Y[2] * s),
-                        (Y[0] * c - X[0] * s, Y[1] * c - X[1] * s, Y[2] * c - X[2] * s))
-                p = (p[0] + di * Z[0] + ai * X[0], p[1] + di * Z[1] + ai * X[1],
-                     p[2] + di * Z[2] + ai * X[2])
-            tw = self.twist[i]
+                x0, x1, x2, y0, y1, y2 = (x0 * c + y0 * s, x1 * c + y1 * s, x2 * c + y2 * s,
+                                          y0 * c - x0 * s, y1 * c - x1 * s, y2 * c - x2 * s)
+                p0, p1, p2 = (p0 + di * z0 + ai * x0, p1 + di * z1 + ai * x1,
+                              p2 + di * z2 + ai * x2)
             if tw is not None:
                 ca, sa = tw
-                Y, Z = ((Y[0] * ca + Z[0] * sa, Y[1] * ca + Z[1] * sa, Y[2] * ca + Z[2] * sa),
-                        (Z[0] * ca - Y[0] * sa, Z[1] * ca - Y[1] * sa, Z[2] * ca - Y[2] * sa))
-            out.append((X, Y, Z, p))
+                y0, y1, y2, z0, z1, z2 = (y0 * ca + z0 * sa, y1 * ca + z1 * sa,
+                                          y2 * ca + z2 * sa, z0 * ca - y0 * sa,
+                                          z1 * ca - y1 * sa, z2 * ca - y2 * sa)
+            out.append(((x0, x1, x2), (y0, y1, y2), (z0, z1, z2), (p0, p1, p2)))
         return out
 
 
@@ -140,26 +142,18 @@ def _gravity_torques_1(chain: _Chain, q: list[float], weights: tuple[float, ...]
     ``coms`` (7, in the frame each body rides in: links 1–6, then the payload on frame 6)."""
     F = chain.frames(q)
     # the bodies' weighted centres w_k·p_k, p_k = o + X·cx + Y·cy + Z·cz in the base frame
-    wp = []
-    for k in range(7):
-        X, Y, Z, o = F[min(k, 5)]
-        cx, cy, cz = coms[k]
-        w = weights[k]
-        wp.append(((o[0] + (X[0] * cx + Y[0] * cy + Z[0] * cz)) * w,
-                   (o[1] + (X[1] * cx + Y[1] * cy + Z[1] * cz)) * w))
-    # suffix sums from the flange down (the order of the vectorised cumsum), torque of joint i
-    # about the axis z of frame i−1 through its origin
+    # (x, y only), links 1–6 on frames 1–6, the payload on frame 6
+    wp = [((o[0] + (X[0] * cx + Y[0] * cy + Z[0] * cz)) * w,
+           (o[1] + (X[1] * cx + Y[1] * cy + Z[1] * cz)) * w)
+          for (X, Y, Z, o), (cx, cy, cz), w in zip((*F, F[5]), coms, weights, strict=True)]
+    # suffix sums from the flange down (the order of the vectorised cumsum); the torque of
+    # joint i about the axis z of frame i−1 through its origin (joint 1: vertical, none)
     tau = [0.0] * 6
-    sx = sy = sw = 0.0
-    for k in range(6, -1, -1):
+    sx, sy, sw = wp[6][0], wp[6][1], weights[6]
+    for k in range(5, 0, -1):
         sx, sy, sw = sx + wp[k][0], sy + wp[k][1], sw + weights[k]
-        if k < 6:
-            if k == 0:
-                zx, zy, ox, oy = 0.0, 0.0, 0.0, 0.0
-            else:
-                _, _, Z, o = F[k - 1]
-                zx, zy, ox, oy = Z[0], Z[1], o[0], o[1]
-            tau[k] = zy * (sx - ox * sw) - zx * (sy - oy * sw)
+        _, _, Z, o = F[k - 1]
+        tau[k] = Z[1] * (sx - o[0] * sw) - Z[0] * (sy - o[1] * sw)
     return tau
 
 
