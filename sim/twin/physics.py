@@ -87,6 +87,14 @@ def _rotate(axis: tuple[float, float, float], angle: float,
             vz * c + (kx * vy - ky * vx) * s + kz * d)
 
 
+def _mul_t(M: list[list[float]], v: tuple[float, float, float] | list[float]
+           ) -> tuple[float, float, float]:
+    """Mᵀ·v of a 3×3 matrix (rows as lists) and a 3-vector, in Python floats."""
+    (a, b, c), (d, e, f), (g, h, i) = M
+    x, y, z = v
+    return (a * x + d * y + g * z, b * x + e * y + h * z, c * x + f * y + i * z)
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class TrueState:
     """The truth of one (actual flange pose, commanded β) state, computed once: the true field
@@ -156,6 +164,7 @@ class Twin:
         self.optics = optics
         self.bsdf = sample_bsdf(p.sample)
         self.reading = ReadingModel(p.radiometer)
+        self._sigma: dict[tuple[float, float], float] = {}
         self._build_truth()
         self._build_robot()
         self.flange_cmd: Frame = self.geometry.home
@@ -244,7 +253,9 @@ class Twin:
         self._u0_t = tuple(float(x) for x in self.u0_true)
         self._wobble_rad = d.wobble_arcsec * ARCSEC
         self._wobble_phase = math.radians(d.wobble_phase_deg)
-        self._s3_fixed = (self.s1_true.rotation, self.s1_true.origin, self.tool_true.rotation)
+        R1 = self.s1_true.rotation.tolist()
+        self._s3_rows = (R1, self.tool_true.rotation.tolist(),
+                         _mul_t(R1, tuple(self.incident_true.tolist())))
         self._state: TrueState | None = None
     def _build_robot(self) -> None:
         """The robot's error model: the arm (``robot.error_model`` arm, or auto on a bench with
@@ -357,7 +368,8 @@ class Twin:
             R, t = self.robot_model.actual(cmd.rotation[None], cmd.origin[None], rng)
         else:
             assert self.joints is not None
-            R, t = self.arm.actual(self.joints[None], rng)
+            R1, t1 = self.arm.actual_one(self.joints, rng)
+            return Frame(R1, t1, "S2", "S1")
         return Frame(R[0], t[0], "S2", "S1")
 
     def reachable(self, cmd: Frame) -> bool:
@@ -512,11 +524,13 @@ class Twin:
             st = self._state
             if st is not None and st.flange is fl and st.beta_cmd == b:
                 return st
-            R1, _, Rt = self._s3_fixed
-            R3t = (R1 @ fl.rotation @ Rt).T
+            # the directions in S3: R3ᵀ·v with R3 = R1·R_fl·R_tool, as Python floats (R1ᵀ of
+            # the fixed incident direction once)
+            R1, Rt, inc_s1 = self._s3_rows
+            F = fl.rotation.tolist()
             obs = self._observation_scalar(b)
-            v_obs = R3t @ np.array(obs)
-            ti, pi, ts, ps = angles_from_unit_vectors(R3t @ self.incident_true, v_obs)
+            ti, pi, ts, ps = angles_from_unit_vectors(
+                _mul_t(Rt, _mul_t(F, inc_s1)), _mul_t(Rt, _mul_t(F, _mul_t(R1, obs))))
             lit = ti < math.pi / 2 and ts < math.pi / 2
             parked = self._parked(fl)
             inc = self.incident_true
@@ -566,4 +580,24 @@ class Twin:
         value = i0 * (1 + src_noise) + p.radiometer.dark_a
         if not zero_corrected:
             value = value + p.radiometer.offset_a
-        return value + rng.normal(scale=self.reading.sigma(range_a, nplc), size=n)
+        return value + rng.normal(scale=self._reading_sigma(range_a, nplc), size=n)
+
+    def radiometer_sample_1(self, range_a: float, nplc: float, zero_corrected: bool) -> float:
+        """:meth:`radiometer_samples` of one reading in Python floats (the per-point path): the
+        same draws from the same streams, the same operations, the same bits."""
+        p = self.params
+        rng = self.rng["radiometer"]
+        i0 = self.detector_current()
+        value = i0 * (1.0 + float(self.rng["source"].normal(scale=p.source.noise_rel))) \
+            + p.radiometer.dark_a
+        if not zero_corrected:
+            value = value + p.radiometer.offset_a
+        return value + float(rng.normal(scale=self._reading_sigma(range_a, nplc)))
+
+    def _reading_sigma(self, range_a: float, nplc: float) -> float:
+        """:meth:`ReadingModel.sigma`, remembered per (range, NPLC): a reading's noise."""
+        key = (range_a, nplc)
+        sigma = self._sigma.get(key)
+        if sigma is None:
+            sigma = self._sigma[key] = self.reading.sigma(range_a, nplc)
+        return sigma
