@@ -25,6 +25,7 @@ each, UNIQUE on ``(phase, kind, key)``: a resumed phase reloads them and measure
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import errno
 import glob
 import hashlib
@@ -592,6 +593,9 @@ class RunStore:
         self.schema_version = SCHEMA_VERSION  # an older one when opened read-only
         self._in_use = False
         self._closed = False
+        #: the acquire phase's :class:`PointWriter` while it runs (None otherwise): a status
+        #: change and a read of the points first wait for its pending commit
+        self.point_writer: PointWriter | None = None
 
     # --- creation and opening --------------------------------------------------------------
     @classmethod
@@ -895,6 +899,7 @@ class RunStore:
         finished run gives its reserve back."""
         if status not in STATUSES:
             raise ValueError(f"unknown run status {status!r}; one of {', '.join(STATUSES)}")
+        self.settle_points()  # a pause or an outcome never runs ahead of a point's commit
         try:
             self._set_status(status)
         except StoreError as exc:
@@ -1034,6 +1039,14 @@ class RunStore:
                 int(rows[-1][0]) if rows else int(row))
 
     # --- points ----------------------------------------------------------------------------
+    def settle_points(self) -> None:
+        """Wait until the :attr:`point_writer`'s pending commit (if any) returned and report
+        the committed points (:meth:`PointWriter.wait`); raises the writer's error. Only in
+        the writer's owner thread (the phase's): other threads read what is committed."""
+        writer = self.point_writer
+        if writer is not None and writer.owner == threading.get_ident():
+            writer.wait()
+
     def add_point(self, point: PointRecord) -> bool:
         """Store one point in its own transaction (``BEGIN IMMEDIATE … COMMIT``, fsynced with
         ``synchronous=FULL``). False if (phase, field_index) is stored."""
@@ -1051,6 +1064,7 @@ class RunStore:
 
     def points(self, phase: str | None = "acquire") -> list[PointRecord]:
         """Points of one phase (all phases with None), in field order."""
+        self.settle_points()
         cols = self._point_columns()
         q = f"SELECT {', '.join(cols)} FROM points"
         args: tuple[object, ...] = ()
@@ -1072,6 +1086,7 @@ class RunStore:
         """The points stored after database row ``row``, in the order they were stored, and
         the last row read (``row`` when there is none): a reader following a run
         (``bsdf-bench view``) reads each point once instead of the whole table every time."""
+        self.settle_points()
         q = (f"SELECT id, {', '.join(self._point_columns())} FROM points WHERE id > ? "
              "ORDER BY id")
         with self._lock:
@@ -1083,6 +1098,7 @@ class RunStore:
         """The points whose phase starts with ``phase_prefix`` ("" for all) as one float
         array per column (NULL → NaN), in (phase, field) order: one SQL query into numpy, no
         :class:`PointRecord` per point, for readers of whole runs (report, compare)."""
+        self.settle_points()
         bad = [c for c in columns if c not in _ALL_COLUMNS or c in ("phase", BUDGET_COLUMN)]
         if bad:
             raise ValueError(f"point_arrays: not a numeric point column: {bad[0]!r}")
@@ -1100,6 +1116,7 @@ class RunStore:
         rad), every stored point must carry the angles of the field it is stored under: a
         point of another field (an edited sequence or store) would stand for a field never
         measured, so it is refused (ConfigurationError naming the run, phase and field)."""
+        self.settle_points()
         with self._lock:
             rows = self._conn.execute("SELECT field_index, theta_i, phi_i, theta_s, phi_s FROM "
                                       "points WHERE phase=?", (phase,)).fetchall()
@@ -1178,6 +1195,108 @@ class _Transaction:
                 raise
         finally:
             self.store._lock.release()
+
+
+#: what the caller does with a point once its commit returned: (point, inserted, tag)
+PointReport = Callable[[PointRecord, bool, Any], None]
+
+
+class PointWriter:
+    """Commits points in a thread of its own while the caller computes what comes before its
+    next motion command (issue 15), at most one point at a time.
+
+    Each point is still its own ``BEGIN IMMEDIATE … COMMIT`` with ``synchronous=FULL``
+    (:meth:`RunStore.add_point`, through the store's lock), run in the context variables of
+    its :meth:`submit` (the log's phase and field). The caller (the owner: the thread that
+    made the writer) calls :meth:`wait` before every motion command, at the phase's end and
+    on its way out: it returns once no commit is pending and reports each committed point
+    with ``report(point, inserted, tag)`` in that point's context — so no motion starts while
+    a point is uncommitted, and a point is reported stored only after its commit returned. A
+    failed commit (disk full: :class:`StoreError`) or anything raised in the thread is raised
+    by the next :meth:`wait` (after the points committed before it are reported), once;
+    nothing is swallowed. While the phase runs, the store holds the writer
+    (:attr:`RunStore.point_writer`): a status change (a pause) and a read of the points wait
+    for it too. :meth:`close` stops the thread."""
+
+    def __init__(self, store: RunStore, report: PointReport) -> None:
+        self._store = store
+        self._report = report
+        self.owner = threading.get_ident()
+        self._cond = threading.Condition(threading.Lock())
+        self._pending: tuple[contextvars.Context, PointRecord, Any] | None = None
+        self._done: list[tuple[contextvars.Context, PointRecord, bool, Any]] = []
+        self._error: BaseException | None = None
+        self._closing = False
+        self._thread = threading.Thread(target=self._run, name="point-writer", daemon=True)
+        self._thread.start()
+
+    @property
+    def pending(self) -> bool:
+        """Whether a point is queued or committing."""
+        with self._cond:
+            return self._pending is not None
+
+    def _run(self) -> None:
+        cond = self._cond
+        while True:
+            with cond:
+                while self._pending is None and not self._closing:
+                    cond.wait()
+                if self._pending is None:
+                    return
+                context, point, tag = self._pending
+            try:
+                # looked up per point: tests and the benchmark wrap the store's add_point
+                inserted = context.run(self._store.add_point, point)
+            except BaseException as exc:  # raised again in the owner's thread
+                with cond:
+                    self._error, self._pending = exc, None
+                    cond.notify_all()
+                continue
+            with cond:
+                self._done.append((context, point, bool(inserted), tag))
+                self._pending = None
+                cond.notify_all()
+
+    def submit(self, point: PointRecord, tag: Any = None) -> None:
+        """Queue ``point`` for its commit (after :meth:`wait` for the one before, if any)."""
+        if self.pending or self._done or self._error is not None:
+            self.wait()
+        with self._cond:
+            if self._closing:
+                raise RuntimeError("the point writer is closed")
+            self._pending = (contextvars.copy_context(), point, tag)
+            self._cond.notify_all()
+
+    def committed(self) -> list[tuple[contextvars.Context, PointRecord, bool, Any]]:
+        """Block until no commit is pending; the committed points not yet handed out (the
+        part of :meth:`wait` that waits on the disk), and the writer's error, raised."""
+        with self._cond:
+            while self._pending is not None and self._error is None:
+                self._cond.wait()
+            done, self._done = self._done, []
+            error, self._error = self._error, None
+        if error is not None:
+            self._hand_out(done)
+            raise error
+        return done
+
+    def wait(self) -> None:
+        """Block until no commit is pending, then report the committed points in order."""
+        self._hand_out(self.committed())
+
+    def _hand_out(self, done: list[tuple[contextvars.Context, PointRecord, bool, Any]]) -> None:
+        for context, point, inserted, tag in done:
+            context.run(self._report, point, inserted, tag)
+
+    def close(self) -> None:
+        """Stop the thread once what is queued is committed (its report is dropped: call
+        :meth:`wait` first); idempotent."""
+        with self._cond:
+            self._closing = True
+            self._cond.notify_all()
+        if self._thread is not threading.current_thread():
+            self._thread.join()
 
 
 LOCK_FILE = ".lock"

@@ -703,7 +703,62 @@ def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
     1σ, store, log. The source reference is renewed between points when it is due. The stored
     orientation error is about the true S0 axes: the control error and S0's own fit σ (the
     BSDF's angle term has the latter in the characterisation error already). The angle term
-    of u(BSDF) follows the measured profile (:class:`ProfileSlope`)."""
+    of u(BSDF) follows the measured profile (:class:`ProfileSlope`).
+
+    Each point is committed by a :class:`~bsdf_instrument.store.PointWriter` while the loop
+    computes what comes before its next motion command, which waits for the commit
+    (:func:`~sequences.phases.common.await_commits`); the point is reported stored
+    (:func:`_report_point`) only then, and at the phase's end or on its way out."""
+    from bsdf_instrument.store import PointWriter
+
+    store = ctx.store
+    writer = PointWriter(store, lambda rec, inserted, n: _report_point(ctx, phase, bar, rec,
+                                                                       inserted, n))
+    store.point_writer = writer  # a pause (status change) or a read of the points waits too
+    try:
+        try:
+            _measure_points(ctx, phase, plan, visit, source, samples, angles, betas, controls,
+                            rel_angles, d_angles, writer, loop=loop, sigma_t=sigma_t,
+                            charac=charac)
+        except BaseException as exc:  # a fault, an abort: report what is committed
+            try:
+                writer.wait()
+            except BaseException as late:  # the commit failed too: say so, keep the first
+                ctx.log.error("point_not_stored", error=str(late) or type(late).__name__,
+                              while_handling=type(exc).__name__)
+            raise
+        writer.wait()  # the last point's commit; a failed one raises here
+    finally:
+        store.point_writer = None
+        writer.close()
+
+
+def _report_point(ctx: RunContext, phase: PhaseRef, bar: Any, rec: Any, inserted: bool,
+                  readings: int) -> None:
+    """A point whose commit returned: log ``point_stored``, count it, advance the bar, tell
+    the live sinks (in that order); a (phase, field) stored already is said so instead."""
+    if not inserted:
+        # (phase, field) was stored already: by another process on this run folder, which the
+        # run lock prevents, or by a bug. The first measurement stands.
+        ctx.log.warning("point_already_stored", index=rec.field_index)
+        bar.advance()
+        return
+    ctx.log.debug("point_stored", bsdf=rec.bsdf, bsdf_std=rec.bsdf_std,
+                  true_bsdf=rec.true_bsdf, beta_deg=math.degrees(rec.beta), readings=readings)
+    ctx.summary["points"][phase.key] += 1
+    bar.advance()
+    ctx.observe("point_stored", phase=phase.key, field_index=rec.field_index)  # live sinks
+
+
+def _measure_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np.ndarray,
+                    source: SourceReference, samples: int, angles: list[Any],
+                    betas: list[float], controls: list[float], rel_angles: list[float],
+                    d_angles: list[float], writer: Any, *,
+                    loop: closed_loop.LoopSettings | None = None, sigma_t: float = 0.0,
+                    charac: float = 0.0) -> None:
+    """The per-field loop of :func:`_acquire_points`; each point goes to ``writer``
+    (:class:`~bsdf_instrument.store.PointWriter`), which commits it beside what precedes the
+    next motion command."""
     from bsdf_instrument.store import PointRecord
 
     slopes = ProfileSlope()
@@ -760,17 +815,8 @@ def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
                 time=float(t), joints=joints, achieved=achieved,  # type: ignore[arg-type]
                 budget=budget,
             )
-            if not ctx.store.add_point(rec):
-                # (phase, field) was stored already: by another process on this run folder, which
-                # the run lock prevents, or by a bug. The first measurement stands.
-                ctx.log.warning("point_already_stored", index=i)
-                bar.advance()
-                continue
-            ctx.log.debug("point_stored", bsdf=float(value), bsdf_std=float(std),
-                          true_bsdf=true, beta_deg=math.degrees(beta), readings=n)
-            ctx.observe("point_stored", phase=phase.key, field_index=i)  # live sinks (publish)
-        ctx.summary["points"][phase.key] += 1
-        bar.advance()
+            # committed beside what precedes the next motion command, which waits for it
+            writer.submit(rec, n)
 
 
 @dataclass(frozen=True)

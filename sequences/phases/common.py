@@ -485,6 +485,17 @@ def motion_guard(ctx: RunContext) -> MotionGuard | None:
     return guard if isinstance(guard, MotionGuard) else None
 
 
+def await_commits(ctx: RunContext) -> None:
+    """Before a motion command: wait until no point's commit is pending in the store's point
+    writer (:class:`bsdf_instrument.store.PointWriter`) and report the committed points; a
+    failed commit raises here, before anything moves. The commit runs meanwhile, beside the
+    checks before the command (joint sync, the guard, the controller's IK): a crash costs no
+    more moves than with the commit on the phase's path."""
+    settle = getattr(ctx.store, "settle_points", None)
+    if settle is not None:
+        settle()
+
+
 def move_robot(ctx: RunContext, rotation: Arr, translation: Arr, *,
                speed: float | None = None, acceleration: float | None = None,
                planned: int | None = None, correction: tuple[Arr, Arr] | None = None,
@@ -523,6 +534,7 @@ def move_robot(ctx: RunContext, rotation: Arr, translation: Arr, *,
         pose = Pose(rotation, translation)
         if guard is not None and target_joints is not None and guard.controller_ik is not False:
             _ask_controller_ik(ctx, guard, robot, pose, target_joints)
+        await_commits(ctx)  # no motion while a point is uncommitted
         ctx.log.debug("robot_move", joint_move=bool(unwinding))  # the count resume tests use
         if unwinding:  # a joint turned back a whole turn: movej, at the robot's joint speeds
             assert target_joints is not None
@@ -647,6 +659,7 @@ def move_stage(ctx: RunContext, beta: float, *, planned: int | None = None) -> f
     with logs.bound(instrument="stage"):
         if guard is not None:
             guard.beta = None
+        await_commits(ctx)  # no motion while a point is uncommitted
         ctx.log.debug("stage_move", beta_deg=math.degrees(beta))
         got = float(stage.move_to(float(beta), wait=True))
         if guard is not None:
@@ -684,6 +697,7 @@ def move_together(ctx: RunContext, rotation: Arr, translation: Arr, beta: float,
     if target_joints is not None and guard.controller_ik is not False:
         with logs.bound(instrument="robot"):
             _ask_controller_ik(ctx, guard, robot, pose, target_joints)
+    await_commits(ctx)  # no motion while a point is uncommitted
     # one record for both (the stage's target on the robot's): a log line per point less
     ctx.log.debug("robot_move", joint_move=False, overlapped=True, beta_deg=math.degrees(beta))
     try:
