@@ -1224,6 +1224,7 @@ class PointWriter:
         self.owner = threading.get_ident()
         self._cond = threading.Condition(threading.Lock())
         self._pending: tuple[contextvars.Context, PointRecord, Any] | None = None
+        self._taken = False  # the pending point's commit has begun (in the thread or here)
         self._done: list[tuple[contextvars.Context, PointRecord, bool, Any]] = []
         self._error: BaseException | None = None
         self._closing = False
@@ -1240,23 +1241,30 @@ class PointWriter:
         cond = self._cond
         while True:
             with cond:
-                while self._pending is None and not self._closing:
+                while (self._pending is None or self._taken) and not self._closing:
                     cond.wait()
-                if self._pending is None:
+                if self._pending is None or self._taken:
                     return
-                context, point, tag = self._pending
-            try:
-                # looked up per point: tests and the benchmark wrap the store's add_point
-                inserted = context.run(self._store.add_point, point)
-            except BaseException as exc:  # raised again in the owner's thread
-                with cond:
-                    self._error, self._pending = exc, None
-                    cond.notify_all()
-                continue
+                self._taken = True
+            self._commit()
+
+    def _commit(self) -> None:
+        """Commit the pending point (taken by this thread); in the thread that took it."""
+        cond = self._cond
+        assert self._pending is not None
+        context, point, tag = self._pending
+        try:
+            # looked up per point: tests and the benchmark wrap the store's add_point
+            inserted = context.run(self._store.add_point, point)
+        except BaseException as exc:  # raised in the owner's thread
             with cond:
-                self._done.append((context, point, bool(inserted), tag))
-                self._pending = None
+                self._error, self._pending, self._taken = exc, None, False
                 cond.notify_all()
+            return
+        with cond:
+            self._done.append((context, point, bool(inserted), tag))
+            self._pending, self._taken = None, False
+            cond.notify_all()
 
     def submit(self, point: PointRecord, tag: Any = None) -> None:
         """Queue ``point`` for its commit (after :meth:`wait` for the one before, if any)."""
@@ -1270,7 +1278,15 @@ class PointWriter:
 
     def committed(self) -> list[tuple[contextvars.Context, PointRecord, bool, Any]]:
         """Block until no commit is pending; the committed points not yet handed out (the
-        part of :meth:`wait` that waits on the disk), and the writer's error, raised."""
+        part of :meth:`wait` that waits on the disk), and the writer's error, raised. A
+        commit the thread has not begun yet is made here, in the caller's thread: where the
+        caller held the GIL since the submit (pure computation, e.g. the zero-latency twin),
+        handing it to the thread would only add two thread switches."""
+        with self._cond:
+            steal = self._pending is not None and not self._taken
+            self._taken = self._taken or steal
+        if steal:  # the thread has not begun it (it never got the GIL): commit it here
+            self._commit()
         with self._cond:
             while self._pending is not None and self._error is None:
                 self._cond.wait()

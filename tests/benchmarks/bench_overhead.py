@@ -9,7 +9,9 @@ transaction per point) in a temporary folder, and the run's JSON log is written 
 
 ``per_point_us`` is the acquire loop's wall time (``time.perf_counter``, from the phase's own
 ``acquire_loop_wall_s``) divided by N, median of the repeats. The breakdown times, inside that
-loop only, every ``store.add_point`` call (store), every call of the phase's logger (logging) and
+loop only, the store on the loop's path (store: with a point writer, ``store.PointWriter``'s
+``submit`` and the wait for a pending commit before a motion command, ``committed``; without one,
+every ``store.add_point``), every call of the phase's logger (logging) and
 every instrument method call (instruments: the twin's back ends, i.e. its physics), every call of
 the twin's ground truth ``true_bsdf`` the phase stores beside each point (twin_truth), and
 safety: every check of a move (``MotionGuard.check_robot``/``check_stage``) plus the check of
@@ -18,6 +20,8 @@ also given alone as ``safety_plan_check_us``); sequencer is the rest (the loop, 
 BSDF and uncertainty, the record, the progress bar). ``moves_checked`` and
 ``moves_verified_in_advance``: the guard's moves in the run and how many of them passed on the
 equality test with the verified plan (the others — park, dark, reference — got the full check).
+``commit_us``: with a point writer, its thread's ``add_point`` (the fsynced commit), beside the
+loop's path (0 without one).
 ``framework_us`` = sequencer + store + logging: what a real bench would pay on top of its
 instruments' own latency. ``rss_growth_mb`` is the resident memory growth
 over the loop, ``py_blocks_growth`` the growth of Python's allocated blocks (objects kept).
@@ -78,7 +82,7 @@ class Timers:
     def __init__(self) -> None:
         self.armed = False
         self.s = {"store": 0.0, "logging": 0.0, "instruments": 0.0, "twin_truth": 0.0,
-                  "safety": 0.0, "plan_check": 0.0}
+                  "safety": 0.0, "plan_check": 0.0, "commit": 0.0}
         self.calls = {k: 0 for k in self.s}
         self.rss = [0.0, 0.0]
         self.blocks = [0, 0]
@@ -132,6 +136,26 @@ def _time_motion_guard(timers: Timers) -> None:
             setattr(MotionGuard, name, timers.wrap(category, fn, always=category == "plan_check"))
 
 
+_WRITER_ORIGINALS: dict[str, Callable[..., Any]] = {}
+
+
+def _time_store(timers: Timers, store: Any) -> None:
+    """Time the store on the loop's path: with a point writer (``store.PointWriter``) its
+    calls in the phase's thread (queueing a point, waiting for its commit before a motion
+    command) as ``store``, each commit in the writer's thread as ``commit``; without one,
+    ``add_point`` as ``store``."""
+    from bsdf_instrument import store as store_mod
+
+    writer = getattr(store_mod, "PointWriter", None)
+    if writer is None:
+        store.add_point = timers.wrap("store", store.add_point)
+        return
+    for name in ("submit", "committed"):
+        fn = _WRITER_ORIGINALS.setdefault(name, getattr(writer, name))
+        setattr(writer, name, timers.wrap("store", fn))
+    store.add_point = timers.wrap("commit", store.add_point)
+
+
 #: fields are drawn with α (eq. 12) at most this: larger ones bring the detector arm next to
 #: the sample, where the bench's keep-out limits refuse some moves (the run would fault)
 ALPHA_MAX_DEG = 100.0
@@ -179,7 +203,7 @@ def run_once(n: int, seed: int = 1) -> dict[str, Any]:
             sequence.phases[0], dataclasses.replace(acq, fields=_fields(bench, n, seed))))
         run_dir = pathlib.Path(tmp) / "run"
         store = RunStore.create(run_dir, bench, sequence, {"run_id": "overhead", "twin": True})
-        store.add_point = timers.wrap("store", store.add_point)  # type: ignore[method-assign]
+        _time_store(timers, store)
         progress = io.StringIO()
         seq = Sequencer(bench, sequence, store, instruments, twin.clock, twin,
                         progress_stream=progress)
@@ -217,6 +241,7 @@ def run_once(n: int, seed: int = 1) -> dict[str, Any]:
     loop_s = float(seq.context.summary["acquire_loop_wall_s"]["acquire"])
     guard = getattr(seq.context, "guard", None)
     parts = {k: 1e6 * v / n for k, v in timers.s.items()}
+    commit = parts.pop("commit")  # in the writer's thread, beside the loop
     parts["sequencer"] = 1e6 * loop_s / n - sum(parts.values())
     plan_check = parts.pop("plan_check")
     parts["safety"] += plan_check
@@ -224,7 +249,7 @@ def run_once(n: int, seed: int = 1) -> dict[str, Any]:
         "points": n, "stored": stored, "per_point_us": 1e6 * loop_s / n,
         "breakdown_us": {k: parts[k] for k in ("sequencer", "store", "logging", "instruments",
                                                "twin_truth", "safety")},
-        "safety_plan_check_us": plan_check,
+        "safety_plan_check_us": plan_check, "commit_us": commit,
         "moves_checked": getattr(guard, "checked", None),
         "moves_verified_in_advance": getattr(guard, "verified_moves", None),
         "framework_us": parts["sequencer"] + parts["store"] + parts["logging"],
@@ -249,6 +274,7 @@ def main(argv: list[str] | None = None) -> int:
            "breakdown_us": rep["breakdown_us"], "framework_us": rep["framework_us"],
            "calls_per_point": rep["calls_per_point"],
            "safety_plan_check_us": rep["safety_plan_check_us"],
+           "commit_us": rep["commit_us"],
            "moves_checked": rep["moves_checked"],
            "moves_verified_in_advance": rep["moves_verified_in_advance"],
            "rss_growth_mb": rep["rss_growth_mb"], "py_blocks_growth": rep["py_blocks_growth"],
