@@ -491,7 +491,7 @@ def await_commits(ctx: RunContext) -> None:
     failed commit raises here, before anything moves. The commit runs meanwhile, beside the
     checks before the command (joint sync, the guard, the controller's IK): a crash costs no
     more moves than with the commit on the phase's path."""
-    settle = getattr(ctx.store, "settle_points", None)
+    settle = getattr(getattr(ctx, "store", None), "settle_points", None)
     if settle is not None:
         settle()
 
