@@ -70,7 +70,7 @@ def reference_stub(devices: BenchDevices, *, dark_samples: int = 10,
                    reference_samples: int = 10) -> Plan:
     """Park, dark (detector away from the beam), S_src (detector in the beam), as the acquire
     phase's reference: returns its :class:`~sequences.phases.acquire.SourceReference`."""
-    from sequences.phases.acquire import DARK_BETA_DEG, SourceReference
+    from sequences.phases.acquire import DARK_BETA_DEG, SourceReference, reference_of_readings
     from sequences.phases.common import park_pose
     from sequences.phases.context import PhaseRef
 
@@ -87,20 +87,15 @@ def reference_stub(devices: BenchDevices, *, dark_samples: int = 10,
     src_r = yield from bps.trigger_and_read([radiometer, stage], name="reference")
     dark, dark_std = _value(dark_r, radiometer.current), _value(dark_r, radiometer.current_sem)
     src, src_std = _value(src_r, radiometer.current), _value(src_r, radiometer.current_sem)
-    s_src = src - dark
-    if not s_src > 0:
-        raise CalibrationError(
-            f"the source reference is not positive (S_src − dark = {s_src:.4g} A)",
-            hint="check the source, the shutter and that the detector looks into the beam")
+    ref = reference_of_readings(dark, dark_std, src, src_std,
+                                _value(src_r, radiometer.bench_time), float(ctx.clock.monotonic()))
     optics = ctx.bench.optics
     if optics is None:
         raise ConfigurationError("the BSDF plans need the bench optics (Ω_det, drift)",
                                  field="optics", file=str(getattr(ctx.bench, "path", "")))
     phase = PhaseRef("facility", "acquire", 0, {}, None)
     source = SourceReference(ctx, phase, math.inf, optics.source_drift_rel_per_h)
-    source.ref = {"s_src": s_src, "s_src_std": math.hypot(src_std, dark_std), "s_dark": dark,
-                  "s_dark_std": dark_std, "time": _value(src_r, radiometer.bench_time),
-                  "at": float(ctx.clock.monotonic())}
+    source.ref = ref
     return source
 
 

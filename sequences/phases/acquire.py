@@ -121,16 +121,24 @@ def reference_and_dark(ctx: RunContext, phase: PhaseRef) -> dict[str, float]:
     dark, dark_std, _, _ = _read(ctx, int(phase.params.get("dark", {}).get("samples", 10)))
     move_stage(ctx, 0.0)
     src, src_std, _, t = _read(ctx, int(phase.params.get("reference", {}).get("samples", 10)))
+    ref = reference_of_readings(dark, dark_std, src, src_std, t, float(ctx.clock.monotonic()))
+    ctx.log.info("reference", s_src_a=ref["s_src"], s_src_std_a=ref["s_src_std"], s_dark_a=dark)
+    ctx.store.record_event("reference", phase=phase.key, **ref)
+    return ref
+
+
+def reference_of_readings(dark: float, dark_std: float, src: float, src_std: float,
+                          time: float, at: float) -> dict[str, float]:
+    """The source reference of a dark and a beam reading (A, their standard errors, the
+    reading's bench time and the clock's ``at``): S_src = src − dark with their RSS, refused
+    unless positive. The acquire phase and the facility's reference plan both make it here."""
     s_src = src - dark
     if not s_src > 0:
         raise CalibrationError(
             f"the source reference is not positive (S_src − dark = {s_src:.4g} A)",
             hint="check the source, the shutter and that the detector looks into the beam")
-    ref = {"s_src": s_src, "s_src_std": math.hypot(src_std, dark_std), "s_dark": dark,
-           "s_dark_std": dark_std, "time": t, "at": float(ctx.clock.monotonic())}
-    ctx.log.info("reference", s_src_a=s_src, s_src_std_a=ref["s_src_std"], s_dark_a=dark)
-    ctx.store.record_event("reference", phase=phase.key, **ref)
-    return ref
+    return {"s_src": s_src, "s_src_std": math.hypot(src_std, dark_std), "s_dark": dark,
+            "s_dark_std": dark_std, "time": time, "at": at}
 
 
 #: bench minutes between source references in an acquisition (``reference.every_min``)
