@@ -363,10 +363,10 @@ class RadiometerDevice(StandardReadable, Triggerable):
 
     @AsyncStatus.wrap
     async def trigger(self) -> None:
-        from sequences.phases.acquire import _read
+        from sequences.phases.acquire import read_radiometer
 
         samples = await self.samples.get_value()
-        mean, sem, n, t = await self._session.call(_read, self._session.ctx, samples)
+        mean, sem, n, t = await self._session.call(read_radiometer, self._session.ctx, samples)
         self._set_current(mean)
         self._set_sem(sem)
         self._set_readings(n)

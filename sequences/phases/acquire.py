@@ -99,8 +99,9 @@ DEFAULT_TRACKER_SIGMA_M = 10e-6
 UNCOMPENSATED_CONTROL_ARCSEC = 390.0
 
 
-def _read(ctx: RunContext, samples: int) -> tuple[float, float, int, float]:
-    """(mean, standard error of the mean, n, time) of ``samples`` radiometer readings."""
+def read_radiometer(ctx: RunContext, samples: int) -> tuple[float, float, int, float]:
+    """(mean, standard error of the mean, n, time) of ``samples`` radiometer readings: the
+    phase's one reading (the facility's radiometer device reads through it too)."""
     radiometer = ctx.instrument("radiometer")
     ctx.checkpoint()
     with logs.bound(instrument="radiometer"):
@@ -118,9 +119,11 @@ def reference_and_dark(ctx: RunContext, phase: PhaseRef) -> dict[str, float]:
     move_robot(ctx, park.rotation, park.origin)
     move_stage(ctx, math.radians(DARK_BETA_DEG))
     move_robot(ctx, park.rotation, park.origin, home_turns=True)  # a null move unless wound
-    dark, dark_std, _, _ = _read(ctx, int(phase.params.get("dark", {}).get("samples", 10)))
+    samples = phase.params.get("dark", {}).get("samples", 10)
+    dark, dark_std, _, _ = read_radiometer(ctx, int(samples))
     move_stage(ctx, 0.0)
-    src, src_std, _, t = _read(ctx, int(phase.params.get("reference", {}).get("samples", 10)))
+    samples = phase.params.get("reference", {}).get("samples", 10)
+    src, src_std, _, t = read_radiometer(ctx, int(samples))
     ref = reference_of_readings(dark, dark_std, src, src_std, t, float(ctx.clock.monotonic()))
     ctx.log.info("reference", s_src_a=ref["s_src"], s_src_std_a=ref["s_src_std"], s_dark_a=dark)
     ctx.store.record_event("reference", phase=phase.key, **ref)
@@ -759,7 +762,7 @@ def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
             joints = robot_joints(ctx)
             if beta is None:
                 beta = move_stage(ctx, betas[i], planned=k)
-            mean, sem, n, t = _read(ctx, samples)
+            mean, sem, n, t = read_radiometer(ctx, samples)
             pt = point_from_reading(mean, sem, source, angles[i], slopes, optics, d_angles[i])
             budget, s_scat, s_scat_std, s_src = pt.budget, pt.s_scat, pt.s_scat_std, pt.s_src
             value, std = budget.bsdf, budget.u_c
