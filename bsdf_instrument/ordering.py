@@ -173,12 +173,14 @@ def _robot_time_unwound(model: BenchTimeModel, Ra: Arr, ta: Arr, Rb: Arr, tb: Ar
 
 
 def _enter(
-    model: BenchTimeModel, robot: Arr, tracker: Arr, beta: float, lo: Arr, hi: Arr
+    model: BenchTimeModel, robot: Arr, tracker: Arr, beta: float, lo: Arr, hi: Arr,
+    overlap: NDArray[np.bool_] | None = None,
 ) -> tuple[Arr, NDArray[np.bool_]]:
     """Cheapest transition into each candidate group given the robot part, and whether to
-    enter it at its low-β end (sweep forward)."""
-    c_lo = move_time(robot, stage_move_time(beta, lo, model), model)
-    c_hi = move_time(robot, stage_move_time(beta, hi, model), model)
+    enter it at its low-β end (sweep forward); ``overlap``: per candidate, whether robot and
+    stage may move together (None: as the model says, :func:`_Groups.overlap`)."""
+    c_lo = move_time(robot, stage_move_time(beta, lo, model), model, overlap)
+    c_hi = move_time(robot, stage_move_time(beta, hi, model), model, overlap)
     fw = c_lo <= c_hi
     return np.where(fw, c_lo, c_hi) + tracker, fw
 
@@ -201,6 +203,8 @@ class _Groups:
         self.q_embedded: Arr | None = None
         #: moves between groups to avoid (keys a·G + b, both ways, sorted): see ``avoid``
         self.avoid = np.zeros(0, dtype=np.int64)
+        #: moves between groups charged robot + stage (keys, both ways): see ``sequential``
+        self.sequential = np.zeros(0, dtype=np.int64)
 
     def avoid_moves(self, gid: Idx, pairs: Idx) -> None:
         """Avoid the moves between the groups of field pairs ``pairs (M, 2)`` (both ways: the
@@ -210,6 +214,24 @@ class _Groups:
         a, b = a[a != b], b[a != b]
         g = len(self)
         self.avoid = np.unique(np.concatenate([self.avoid, a * g + b, b * g + a]))
+
+    def sequential_moves(self, gid: Idx, pairs: Idx) -> None:
+        """Charge the moves between the groups of field pairs ``pairs (M, 2)`` robot + stage
+        (both ways), not max(robot, stage): the check did not clear robot and stage moving
+        together there. Pairs inside one group (stage-only moves) cost the same either way."""
+        a, b = gid[pairs[:, 0]], gid[pairs[:, 1]]
+        a, b = a[a != b], b[a != b]
+        g = len(self)
+        self.sequential = np.unique(np.concatenate([self.sequential, a * g + b, b * g + a]))
+
+    def overlap(self, a: Idx | int, b: Idx | int) -> NDArray[np.bool_] | None:
+        """Whether robot and stage may move together on a → b (element-wise): False for the
+        moves learned as :meth:`sequential_moves`; None when none were (all as the model
+        says)."""
+        if not self.sequential.size:
+            return None
+        a, b = np.asarray(a, np.int64), np.asarray(b, np.int64)
+        return ~np.isin(a * len(self) + b, self.sequential)
 
     def penalty(self, a: Idx | int, b: Idx | int) -> Arr:
         """:data:`AVOID_PENALTY_S` where the move a → b is to be avoided, else 0."""
@@ -311,7 +333,8 @@ def _nearest_neighbour_tour(
     tour = np.empty(g, dtype=np.int64)
     forward = np.ones(g, dtype=bool)
     if isinstance(start, _Start):
-        cost, fw = _enter(model, start.robot, start.tracker, start.beta, groups.lo, groups.hi)
+        cost, fw = _enter(model, start.robot, start.tracker, start.beta, groups.lo, groups.hi,
+                          start.overlap)
         cur = int(np.flatnonzero(cost == cost.min())[0])
         forward[0] = bool(fw[cur])
     else:
@@ -332,7 +355,8 @@ def _nearest_neighbour_tour(
             if cand.size == 0:
                 cand = np.flatnonzero(~visited)
             robot, tracker = _pair_costs(groups, model, np.full(cand.size, cur), cand)
-        cost, fw = _enter(model, robot, tracker, beta, groups.lo[cand], groups.hi[cand])
+        cost, fw = _enter(model, robot, tracker, beta, groups.lo[cand], groups.hi[cand],
+                          groups.overlap(cur, cand))
         best = np.flatnonzero(cost == cost.min())
         pick = best[np.argmin(cand[best])]
         cur = int(cand[pick])
@@ -362,26 +386,34 @@ def _pair_costs(groups: _Groups, model: BenchTimeModel, a: Idx, b: Idx) -> tuple
 @dataclass(frozen=True, eq=False)
 class _Start:
     """Where the path starts (the pose the phase moves from, and β): the robot and tracker
-    time from it to every group (G,), the avoided first moves' penalty included."""
+    time from it to every group (G,), the avoided first moves' penalty included, and per
+    group whether robot and stage may move together on the first move (None: all may)."""
 
     beta: float
     robot: Arr
     tracker: Arr
+    overlap: NDArray[np.bool_] | None = None
 
     @classmethod
     def of(cls, groups: _Groups, model: BenchTimeModel, R: Arr, t: Arr, beta: float,
-           avoid: Idx) -> _Start:
+           avoid: Idx, sequential: Idx | None = None) -> _Start:
         R, t = np.asarray(R, float), np.asarray(t, float)
         q = None if groups.q is None else arm_joints(model, R, t)
         robot, tracker = _robot_costs(model, R[None], t[None], groups.R, groups.t,
                                       None if q is None else q[None], groups.q)
         robot = robot.copy()
         robot[avoid] += AVOID_PENALTY_S
-        return cls(float(beta), robot, np.array(np.broadcast_to(tracker, robot.shape), float))
+        overlap = None
+        if sequential is not None and sequential.size:
+            overlap = np.ones(robot.shape, dtype=bool)
+            overlap[sequential] = False
+        return cls(float(beta), robot, np.array(np.broadcast_to(tracker, robot.shape), float),
+                   overlap)
 
     def cost(self, b: Idx, beta_b: Arr, model: BenchTimeModel) -> Arr:
         """Executed cost (s) of the first move, into group b at ``beta_b``."""
-        return (move_time(self.robot[b], stage_move_time(self.beta, beta_b, model), model)
+        ov = None if self.overlap is None else self.overlap[b]
+        return (move_time(self.robot[b], stage_move_time(self.beta, beta_b, model), model, ov)
                 + self.tracker[b])
 
 
@@ -458,27 +490,38 @@ class _Edges:
         self.keys, first = np.unique(keys, return_index=True)
         self.robot_of, self.tracker_of = robot[first], tracker[first]
         self.index = _KeyIndex(self.keys)
+        #: per key, robot and stage may move together (None: every move as the model says)
+        self.overlap_of = groups.overlap(self.keys // g, self.keys % g)
 
-    def robot(self, a: Idx, b: Idx, exact: bool = False) -> tuple[Arr, Arr]:
-        """Robot and tracker time a → b (element-wise); see the class for pairs not in the
-        table."""
+    def robot(self, a: Idx, b: Idx, exact: bool = False
+              ) -> tuple[Arr, Arr, NDArray[np.bool_] | None]:
+        """Robot and tracker time a → b (element-wise), and whether robot and stage may move
+        together there (None: as the model says); see the class for pairs not in the table."""
         a, b = np.asarray(a, np.int64), np.asarray(b, np.int64)
         key = a * self.g + b
         j = self.index.find(key)
         hit = j >= 0
         robot = np.where(hit, self.robot_of[j], np.inf)
         tracker = np.where(hit, self.tracker_of[j], 0.0)
+        overlap = None
+        if self.overlap_of is not None:
+            overlap = np.where(hit, self.overlap_of[j], True)
         if exact and not hit.all():
             miss = ~hit
             r, t = _pair_costs(self.groups, self.model, a[miss], b[miss])
             robot[miss], tracker[miss] = r, t
-        return robot, tracker
+            if overlap is not None:
+                ov = self.groups.overlap(a[miss], b[miss])
+                overlap[miss] = True if ov is None else ov
+        return robot, tracker, overlap
 
     def cost(self, a: Idx, beta_a: Arr, b: Idx, beta_b: Arr, exact: bool = False) -> Arr:
         """Executed cost (s) of the move from group a at β ``beta_a`` into group b at
-        ``beta_b``: the robot and stage moves as executed (:func:`move_time`) + tracker."""
-        robot, tracker = self.robot(a, b, exact)
-        return move_time(robot, stage_move_time(beta_a, beta_b, self.model), self.model) + tracker
+        ``beta_b``: the robot and stage moves as executed (:func:`move_time`: robot + stage
+        on the moves learned as sequential) + tracker."""
+        robot, tracker, overlap = self.robot(a, b, exact)
+        return move_time(robot, stage_move_time(beta_a, beta_b, self.model), self.model,
+                         overlap) + tracker
 
 
 def _path_edges(groups: _Groups, tour: Idx, forward: NDArray[np.bool_], edges: _Edges) -> Arr:
@@ -781,6 +824,15 @@ def _route_time_of_joints(plan: FieldPlan, idx: Idx, model: BenchTimeModel,
     return float(np.sum(point_time(robot, stage, moved, model)))
 
 
+def _field_pairs(pairs: ArrayLike | None, n: int, name: str) -> Idx:
+    """``pairs`` as (M, 2) field indices in -1..n-1 (-1: the start), or a one-line error."""
+    out = np.zeros((0, 2), dtype=np.int64) if pairs is None else \
+        np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    if out.size and (out.max() >= n or out.min() < -1):
+        raise ValueError(f"{name}: field indices must lie in -1..{n - 1}, got {out.tolist()}")
+    return out
+
+
 def order_fields(
     plan: FieldPlan,
     time_model: BenchTimeModel = DEFAULT_TIME_MODEL,
@@ -788,6 +840,7 @@ def order_fields(
     *,
     start: tuple[Arr, Arr, float] | None = None,
     avoid: ArrayLike | None = None,
+    sequential: ArrayLike | None = None,
     candidates: int = 16,
     search_candidates: int = 8,
     max_rounds: int = 200,
@@ -813,8 +866,13 @@ def order_fields(
     reached). The end is free. ``avoid`` (M, 2) field indices: moves a → b (a = -1: the first
     move, from ``start``) the safety check refused; the tour avoids moves between those
     fields' pose groups (both ways) with a penalty of :data:`AVOID_PENALTY_S` each, so it
-    makes one only where no other tour is found. The motion order is returned only when the
-    time model rates it faster than the file order (both from ``start``).
+    makes one only where no other tour is found. ``sequential`` (M, 2) field indices, the same
+    way: moves a → b the keep-out check did not clear robot and stage making together, so the
+    phase makes them one after the other; the tour charges moves between those fields' pose
+    groups (both ways) robot + stage, not max(robot, stage). The motion order is returned only
+    when the time model rates it faster than the file order (both from ``start``, every move
+    as the model says: the caller compares executed times, :func:`sequences.phases.acquire.
+    visiting_order`).
     """
     if method not in METHODS:
         raise ValueError(f"unknown ordering method {method!r}; choose one of {METHODS}")
@@ -824,21 +882,21 @@ def order_fields(
         return file_order
     gid = pose_groups(plan, time_model)
     groups = _Groups(plan, gid, time_model)
-    pairs = np.zeros((0, 2), dtype=np.int64) if avoid is None else \
-        np.asarray(avoid, dtype=np.int64).reshape(-1, 2)
-    if pairs.size and (pairs.max() >= n or pairs.min() < -1):
-        raise ValueError(f"avoid: field indices must lie in -1..{n - 1}, got {pairs.tolist()}")
+    pairs = _field_pairs(avoid, n, "avoid")
     first = pairs[:, 0] < 0
     groups.avoid_moves(gid, pairs[~first])
+    seq = _field_pairs(sequential, n, "sequential")
+    seq_first = seq[:, 0] < 0
+    groups.sequential_moves(gid, seq[~seq_first])
     origin: int | _Start = int(gid[0])
     if start is not None:
         origin = _Start.of(groups, time_model, start[0], start[1], start[2],
-                           np.unique(gid[pairs[first, 1]]))
+                           np.unique(gid[pairs[first, 1]]), np.unique(gid[seq[seq_first, 1]]))
     if len(groups) == 1:
         forward = np.ones(1, dtype=bool)
         if isinstance(origin, _Start):
             forward = _enter(time_model, origin.robot, origin.tracker, origin.beta, groups.lo,
-                             groups.hi)[1]
+                             groups.hi, origin.overlap)[1]
         tour = np.zeros(1, dtype=np.int64)
     else:
         k = max(1, candidates, search_candidates, TABLE_NEIGHBOURS)
