@@ -110,24 +110,43 @@ class PlannedOrder:
 
 
 def _refused_moves(bench: Any, char: Characterisation, park: Commands, plan: FieldPlan,
-                   beta_start: float) -> Any:
+                   beta_start: float, *, refusals: bool = True) -> Any:
     """The preflight's check of a candidate visiting order (plan indices) as the phase moves
     it — the park commands from ``beta_start``, then the fields, the joints followed from the
     home joints (the park takes the home turns, so the acquisition's joints do not depend on
-    the phases before): the positions whose move it refuses
-    (:data:`~sequences.phases.common.MOVE_KINDS`)."""
+    the phases before): a :class:`~sequences.phases.acquire.CheckedOrder` of the positions
+    whose move it refuses (:data:`~sequences.phases.common.MOVE_KINDS`; none looked for
+    without ``refusals``) and, with a keep-out, the moves robot and stage may make together
+    (:func:`~bsdf_instrument.limits.overlap_clearance` from the park pose at β = 0, where the
+    reference leaves the sample, as the phase's guard checks them; a refused move not)."""
+    from bsdf_instrument.limits import overlap_clearance
+    from sequences.phases.acquire import CheckedOrder
     from sequences.phases.common import MOVE_KINDS
 
     limits: SafetyLimits = getattr(bench, "safety_limits", None) or SafetyLimits()
     arm = getattr(bench, "arm", None)
     held = replace(park, index=np.full(len(park.index), -1, dtype=np.int64), steps=None)
+    pose = park_pose(bench)
 
-    def refused(order: np.ndarray) -> np.ndarray:
-        cmds = Commands.from_plan(plan.take(order), phase=held.phase[0] if held.phase else None)
-        res = check_commands(limits, char, concat_commands([held, cmds]), beta_start=beta_start,
-                             arm=arm)
-        return np.unique(np.array([v.index for v in res.violations if v.kind in MOVE_KINDS
-                                   and v.index is not None and v.index >= 0], dtype=np.int64))
+    def refused(order: np.ndarray) -> CheckedOrder:
+        bad = np.zeros(0, dtype=np.int64)
+        if refusals:
+            cmds = Commands.from_plan(plan.take(order),
+                                      phase=held.phase[0] if held.phase else None)
+            res = check_commands(limits, char, concat_commands([held, cmds]),
+                                 beta_start=beta_start, arm=arm)
+            bad = np.unique(np.array([v.index for v in res.violations if v.kind in MOVE_KINDS
+                                      and v.index is not None and v.index >= 0],
+                                     dtype=np.int64))
+        overlap = None
+        if limits.keep_out is not None and len(order):
+            R = np.concatenate([pose.rotation[None], plan.flange_rotation_s1[order]])
+            t = np.concatenate([pose.origin[None], plan.flange_translation_s1[order]])
+            b = np.concatenate([[0.0], plan.beta[order]])
+            c = overlap_clearance(limits, char, R[:-1], t[:-1], R[1:], t[1:], b[:-1], b[1:])
+            overlap = np.isfinite(c) & (c >= 0)
+            overlap[bad] = False
+        return CheckedOrder(bad, overlap)
 
     return refused
 
@@ -138,17 +157,20 @@ def _in_visiting_order(bench: Any, char: Characterisation, plan: FieldPlan, cmds
     """The acquire commands in the order the phase visits them (``order: motion|file``), from
     the phase's one plan, ordered from the park (β = 0); with ``learn``, remade where the check
     refuses a move (:func:`sequences.phases.acquire.visiting_order`, :func:`_refused_moves`:
-    the park commands ``park`` from ``beta_start``). The order (file indices) is added to
+    the park commands ``park`` from ``beta_start``); where the model overlaps moves, the
+    moves robot and stage may not make together learned as sequential the same way. The
+    order (file indices) is added to
     ``orders`` when every field was planned (otherwise the run is refused anyway)."""
     from sequences.phases.acquire import order_key, visiting_order
 
     method = str(params.get("order", "motion"))
     model = _time_model(bench, params)
     pose = park_pose(bench)
+    check = None  # what the ordering learns: refusals (with ``learn``), sequential moves
+    if learn or model.overlap_moves:
+        check = _refused_moves(bench, char, park, plan, beta_start, refusals=learn)
     order = visiting_order(plan, list(range(len(cmds.index))), model, method,
-                           start=(pose.rotation, pose.origin, 0.0),
-                           refused=_refused_moves(bench, char, park, plan, beta_start)
-                           if learn else None)
+                           start=(pose.rotation, pose.origin, 0.0), refused=check)
     index = cmds.index[order]
     if len(index) == len(fields):
         orders.append(PlannedOrder(str(cmds.phase[0]) if cmds.phase else "", index,

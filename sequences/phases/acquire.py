@@ -376,9 +376,46 @@ def phase_point_times(plan: FieldPlan, order: np.ndarray, model: BenchTimeModel,
 
 #: how many times a visiting order is remade with the moves the safety check refused avoided
 REORDER_ATTEMPTS = 4
+#: how many times a visiting order is remade with the moves the check did not clear robot and
+#: stage making together charged robot + stage (each remade order checked; kept only when its
+#: executed time is lower)
+SEQUENTIAL_ATTEMPTS = 3
+
+
+@dataclass(frozen=True, eq=False)
+class CheckedOrder:
+    """What the safety check found in a candidate visiting order: the positions whose move it
+    refuses (the first move, from the park, is position 0) and, per position, whether robot and
+    stage may make its move together (the keep-out check of both moving together passed; None:
+    not checked)."""
+
+    refused: np.ndarray
+    overlap: np.ndarray | None = None
+
+
 #: the safety check of a candidate visiting order (file indices): the positions in it whose
-#: move the check refuses (the first move, from the park, is position 0)
-RefusedMoves = Callable[[np.ndarray], np.ndarray]
+#: move the check refuses, or a :class:`CheckedOrder` with the overlap flags too
+RefusedMoves = Callable[[np.ndarray], "np.ndarray | CheckedOrder"]
+
+
+def _checked(check: RefusedMoves, order: np.ndarray) -> CheckedOrder:
+    found = check(order)
+    if isinstance(found, CheckedOrder):
+        return CheckedOrder(np.unique(np.asarray(found.refused, dtype=np.int64)), found.overlap)
+    return CheckedOrder(np.unique(np.asarray(found, dtype=np.int64)))
+
+
+def _move_pairs(order: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """(M, 2) the moves at positions ``at`` of ``order`` (plan indices): (from, to), from = -1
+    for position 0 (the first move, from the start)."""
+    at = np.asarray(at, dtype=np.int64)
+    return np.stack([np.where(at > 0, order[np.maximum(at - 1, 0)], -1), order[at]], axis=1)
+
+
+def _new_pairs(pairs: np.ndarray, known: np.ndarray) -> np.ndarray:
+    seen = {tuple(p) for p in known.tolist()}
+    return np.array([p for p in pairs.tolist() if tuple(p) not in seen],
+                    dtype=np.int64).reshape(-1, 2)
 
 
 def visiting_order(plan: FieldPlan, todo: list[int], model: BenchTimeModel, method: str, *,
@@ -388,7 +425,13 @@ def visiting_order(plan: FieldPlan, todo: list[int], model: BenchTimeModel, meth
     ``start`` (the park pose and β the phase moves from; None: the first field taken as
     reached), then, while ``refused`` (the safety check, which stays the authority) refuses
     moves of the order and names new ones, ordered again with those moves avoided, at most
-    :data:`REORDER_ATTEMPTS` times. The preflight and the acquire phase both order here."""
+    :data:`REORDER_ATTEMPTS` times. When the check also says which moves robot and stage may
+    make together (a :class:`CheckedOrder` with ``overlap``, and the model overlaps moves), the
+    moves it did not clear are charged robot + stage in a new order
+    (``order_fields(sequential=...)``), which is checked and kept only when its executed time
+    (:func:`phase_point_times` with its own overlap flags) is lower and it has no more refused
+    moves, at most :data:`SEQUENTIAL_ATTEMPTS` times. The preflight and the acquire phase both
+    order here."""
     todo_idx = np.asarray(todo, dtype=np.int64)
     if todo_idx.size < 2:
         return todo_idx
@@ -397,19 +440,54 @@ def visiting_order(plan: FieldPlan, todo: list[int], model: BenchTimeModel, meth
     if refused is None or method == "file":
         return todo_idx[order]
     avoid = np.zeros((0, 2), dtype=np.int64)
-    for _ in range(REORDER_ATTEMPTS):
-        bad = np.unique(np.asarray(refused(todo_idx[order]), dtype=np.int64))
-        if not bad.size:
+    checked: CheckedOrder | None = _checked(refused, todo_idx[order])
+    learn = checked is not None and checked.overlap is not None and model.overlap_moves
+    for attempt in range(REORDER_ATTEMPTS):
+        assert checked is not None
+        if not checked.refused.size:
             break
-        pairs = np.stack([np.where(bad > 0, order[np.maximum(bad - 1, 0)], -1), order[bad]],
-                         axis=1)
-        known = {tuple(p) for p in avoid.tolist()}
-        new = np.array([p for p in pairs.tolist() if tuple(p) not in known], dtype=np.int64)
+        new = _new_pairs(_move_pairs(order, checked.refused), avoid)
         if not new.size:
             break
-        avoid = np.concatenate([avoid, new.reshape(-1, 2)])
+        avoid = np.concatenate([avoid, new])
         order = order_fields(sub, model, method=method, start=start, avoid=avoid)
-    return todo_idx[order]
+        checked = _checked(refused, todo_idx[order]) if (
+            learn or attempt + 1 < REORDER_ATTEMPTS) else None
+    if not learn or checked is None or checked.overlap is None:
+        return todo_idx[order]
+    return todo_idx[_learn_sequential(sub, todo_idx, model, method, start, refused, avoid,
+                                      order, checked)]
+
+
+def _learn_sequential(sub: FieldPlan, todo_idx: np.ndarray, model: BenchTimeModel,
+                      method: str, start: tuple[np.ndarray, np.ndarray, float] | None,
+                      refused: RefusedMoves, avoid: np.ndarray, order: np.ndarray,
+                      checked: CheckedOrder) -> np.ndarray:
+    """:func:`visiting_order`'s second loop: the best order (``sub`` indices) on the executed
+    time, learning the moves the check did not clear robot and stage making together."""
+    def executed(o: np.ndarray, c: CheckedOrder) -> float:
+        return float(phase_point_times(sub, o, model, start, overlap=c.overlap).sum())
+
+    best, best_s, best_bad = order, executed(order, checked), checked.refused.size
+    sequential = np.zeros((0, 2), dtype=np.int64)
+    for _ in range(SEQUENTIAL_ATTEMPTS):
+        assert checked.overlap is not None
+        at = np.flatnonzero(~np.asarray(checked.overlap, dtype=bool))
+        if start is None:
+            at = at[at > 0]  # no first move
+        new = _new_pairs(_move_pairs(order, at), sequential)
+        if not new.size:
+            break
+        sequential = np.concatenate([sequential, new])
+        order = order_fields(sub, model, method=method, start=start, avoid=avoid,
+                             sequential=sequential)
+        checked = _checked(refused, todo_idx[order])
+        if checked.overlap is None:
+            break
+        s = executed(order, checked)
+        if checked.refused.size <= best_bad and s < best_s:
+            best, best_s, best_bad = order, s, checked.refused.size
+    return best
 
 
 #: readings per point when the phase does not say (``samples``)
@@ -492,15 +570,18 @@ def planned_visit(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, todo: list[
 def guard_refusals(ctx: RunContext, guard: Any, plan: FieldPlan) -> RefusedMoves:
     """The motion guard's check of a candidate order (file indices of ``plan``), from where the
     guard is now (:meth:`MotionGuard.verify_plan`, the measured geometry): the positions whose
-    move it refuses (:data:`~sequences.phases.common.MOVE_KINDS`). It leaves the last order
-    verified, so the phase need not verify the order it then visits again."""
-    def refused(order: np.ndarray) -> np.ndarray:
+    move it refuses (:data:`~sequences.phases.common.MOVE_KINDS`) and the moves robot and
+    stage may make together (:attr:`VerifiedPlan.overlap`). It leaves the last order it
+    checked verified, so the phase verifies again only when the order kept is another."""
+    def refused(order: np.ndarray) -> CheckedOrder:
         guard.verify_plan(ctx, plan.flange_rotation_s1[order], plan.flange_translation_s1[order],
                           plan.beta[order], plan.corrections(order))
         vp = guard.plan
-        if vp is None or vp.refused_moves is None:
-            return np.zeros(0, dtype=np.int64)
-        return np.flatnonzero(vp.refused_moves)
+        if vp is None:
+            return CheckedOrder(np.zeros(0, dtype=np.int64))
+        bad = np.zeros(0, dtype=np.int64) if vp.refused_moves is None else \
+            np.flatnonzero(vp.refused_moves)
+        return CheckedOrder(bad, None if vp.overlap is None else np.array(vp.overlap, bool))
 
     return refused
 

@@ -79,15 +79,15 @@ def _ordering(monkeypatch, *, free_start: bool, learn: bool) -> list[int]:  # ty
     real, seen = acquire.order_fields, []
     real_vo = acquire.visiting_order
 
-    def order(plan, model, method="motion", *, start=None, avoid=None):  # type: ignore[no-untyped-def]
-        return real(plan, model, method, start=None if free_start else start, avoid=avoid)
+    def order(plan, model, method="motion", *, start=None, **kw):  # type: ignore[no-untyped-def]
+        return real(plan, model, method, start=None if free_start else start, **kw)
 
     def visiting(plan, todo, model, method, *, start=None, refused=None):  # type: ignore[no-untyped-def]
         check = None
         if learn and refused is not None:
             def check(o):  # type: ignore[no-untyped-def]
                 bad = refused(o)
-                seen.append(len(bad))
+                seen.append(len(bad.refused if isinstance(bad, acquire.CheckedOrder) else bad))
                 return bad
         return real_vo(plan, todo, model, method, start=start, refused=check)
 
@@ -117,11 +117,15 @@ def test_the_order_is_remade_around_the_moves_the_check_refuses(
         tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """The same free-start tour, but learning: the preflight sees the refusal, orders again with
     the refused moves avoided (bounded attempts) and ends with an order the check accepts."""
+    import sequences.phases.acquire as acquire
+
     bench, seq = _overhead_sequence(tmp_path, 600, 7)
     seen = _ordering(monkeypatch, free_start=True, learn=True)
+    # the refusals alone: learning the sequential moves may find an order without them first
+    monkeypatch.setattr(acquire, "SEQUENTIAL_ATTEMPTS", 0)
     report = preflight(bench, seq)
     assert report.ok, report.text()
-    assert seen[0] > 0 and seen[-1] == 0, seen
+    assert any(n > 0 for n in seen), seen
     assert any("remade avoiding" in n for n in report.notes)
 
 

@@ -46,9 +46,22 @@ def _count_orderings(monkeypatch: pytest.MonkeyPatch) -> list[int]:
 def test_acquire_visits_the_preflight_order_without_ordering_again(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     calls = _count_orderings(monkeypatch)
+    in_phase: list[int] = []  # orderings made inside the phase's planned_visit
+    real_visit = acquire.planned_visit
+
+    def visit(*a: Any, **k: Any) -> Any:
+        before = len(calls)
+        out = real_visit(*a, **k)
+        in_phase.append(len(calls) - before)
+        return out
+
+    monkeypatch.setattr(acquire, "planned_visit", visit)
     run_dir = tmp_path / "run"
     _run(_write(tmp_path), run_dir)
-    assert calls == [N_FIELDS]  # the preflight's, and not again in the phase
+    # the preflight's (its first order, and those learning the sequential moves), and not
+    # again in the phase
+    assert calls and set(calls) == {N_FIELDS}
+    assert len(calls) <= 1 + acquire.SEQUENTIAL_ATTEMPTS and in_phase == [0]
     order = _stored_order(run_dir)
     assert sorted(order) == list(range(N_FIELDS)) and order != sorted(order)
     assert _visit_order(run_dir) == order
