@@ -164,3 +164,49 @@ def test_visiting_order_avoids_refused_moves_and_gives_up_after_its_attempts() -
 
     acquire.visiting_order(plan, todo, model, "motion", refused=refuse_always)
     assert len(calls) == acquire.REORDER_ATTEMPTS
+
+
+# --- the order learns the moves robot and stage may not make together ------------------------
+def test_the_order_learns_the_moves_the_overlap_check_does_not_clear() -> None:
+    """A check that clears every move for robot and stage together except the plain order's
+    move with the most to lose (the largest min(robot, stage)): the plain ordering takes that
+    move (charged max), the learned order is checked again and is kept because its executed
+    time, each order with its own overlap flags, is lower."""
+    from bsdf_instrument.alignment import field_alpha
+    from bsdf_instrument.planning import plan_fields
+    from bsdf_instrument.timing import BenchTimeModel, robot_path_times, stage_move_time
+    from sequences.phases import acquire
+
+    bench = load_bench(packaged_bench("csl-config1"))
+    char = nominal_characterisation(bench.geometry)
+    rng = np.random.default_rng(4)
+    f = np.radians(np.column_stack([rng.uniform(10, 60, 60), np.zeros(60),
+                                    rng.uniform(10, 70, 60), rng.uniform(0, 359, 60)]))
+    f = f[(field_alpha(*f.T) > np.radians(10)) & (field_alpha(*f.T) < np.radians(100))]
+    plan = plan_fields(char, f)
+    model = BenchTimeModel()
+    todo = list(range(len(plan)))
+    plain = acquire.visiting_order(plan, todo, model, "motion")
+    R, t, b = plan.flange_rotation_s1[plain], plan.flange_translation_s1[plain], plan.beta[plain]
+    both = np.minimum(robot_path_times(R, t, model), stage_move_time(b[:-1], b[1:], model))
+    k = int(np.argmax(both)) + 1  # the move plain[k-1] → plain[k]
+    assert both[k - 1] > 0
+    slow = {(int(plain[k - 1]), int(plain[k])), (int(plain[k]), int(plain[k - 1]))}
+
+    def flags(order):  # type: ignore[no-untyped-def]
+        return np.array([p == 0 or (int(order[p - 1]), int(order[p])) not in slow
+                         for p in range(len(order))])
+
+    def check(order):  # type: ignore[no-untyped-def]
+        return acquire.CheckedOrder(np.zeros(0, dtype=np.int64), flags(order))
+
+    def executed(order) -> float:  # type: ignore[no-untyped-def]
+        return float(acquire.phase_point_times(plan, order, model, overlap=flags(order)).sum())
+
+    learned = acquire.visiting_order(plan, todo, model, "motion", refused=check)
+    assert sorted(learned.tolist()) == todo
+    assert executed(learned) < executed(plain) - 1e-6, (executed(learned), executed(plain))
+    # a check without overlap flags (refusals only) leaves the plain order
+    none = acquire.visiting_order(plan, todo, model, "motion",
+                                  refused=lambda o: np.zeros(0, dtype=np.int64))
+    np.testing.assert_array_equal(none, plain)
