@@ -472,7 +472,12 @@ def _learn_sequential(sub: FieldPlan, todo_idx: np.ndarray, model: BenchTimeMode
     sequential = np.zeros((0, 2), dtype=np.int64)
     for _ in range(SEQUENTIAL_ATTEMPTS):
         assert checked.overlap is not None
-        at = np.flatnonzero(~np.asarray(checked.overlap, dtype=bool))
+        # the moves not cleared on which both robot and stage move (in sequence they cost
+        # more than together); the others cost the same either way: nothing to learn
+        ones = np.ones(order.size, dtype=bool)
+        extra = (phase_point_times(sub, order, model, start, overlap=~ones)
+                 - phase_point_times(sub, order, model, start, overlap=ones))
+        at = np.flatnonzero(~np.asarray(checked.overlap, dtype=bool) & (extra > 1e-9))
         if start is None:
             at = at[at > 0]  # no first move
         new = _new_pairs(_move_pairs(order, at), sequential)

@@ -310,6 +310,25 @@ def figures(plan: Any, model: BenchTimeModel, char: Any, limits: Any, *,
         "executed_sequential_s": executed_s(plan, order, seq_model, None, start),
         "overlapped_moves": int(overlap_flags(plan, order, char, limits, start).sum()),
     }
+    # the order the phase visits: learning the moves the overlap check does not clear
+    from sequences.phases.acquire import CheckedOrder, visiting_order
+
+    checks = [0.0]
+
+    def check(o: np.ndarray) -> CheckedOrder:
+        c0 = time.process_time()
+        flags = overlap_flags(plan, o, char, limits, start)
+        checks[0] += time.process_time() - c0
+        return CheckedOrder(np.zeros(0, dtype=np.int64), flags)
+
+    t0 = time.process_time()
+    learned = visiting_order(plan, list(range(len(plan))), model, "motion", start=start,
+                             refused=check)
+    out["order_learned_cpu_s"] = time.process_time() - t0 - checks[0]
+    out["overlap_check_cpu_s"] = checks[0]
+    out["executed_learned_s"] = executed_s(plan, learned, model,
+                                           overlap_flags(plan, learned, char, limits, start),
+                                           start)
     if ref:
         t0 = time.perf_counter()
         r, method = reference(plan, model, max_groups, starts, start)
@@ -318,6 +337,7 @@ def figures(plan: Any, model: BenchTimeModel, char: Any, limits: Any, *,
         out["reference_s"] = executed_s(plan, r, model, overlap_flags(plan, r, char, limits,
                                                                       start), start)
         out["ordered_over_reference"] = out["executed_s"] / out["reference_s"]
+        out["learned_over_reference"] = out["executed_learned_s"] / out["reference_s"]
     return out
 
 
@@ -334,7 +354,7 @@ def grid_subset(char: Any, n: int, seed: int = 7) -> np.ndarray:
 
 def run(path: pathlib.Path, track: bool = False, cartesian: bool = False,
         sizes: tuple[int, ...] = (), ref: bool = True, max_groups: int = 5000,
-        starts: int = 8) -> dict[str, Any]:
+        starts: int = 8, seeds: tuple[int, ...] = (7,), full: bool = True) -> dict[str, Any]:
     char = exact_characterisation(bench_geometry())
     limits = bench_limits()
     w = workload(path)
@@ -366,15 +386,18 @@ def run(path: pathlib.Path, track: bool = False, cartesian: bool = False,
         "ordering_compute_s": elapsed,
         "target_saving_pct": 30.0,
     }
-    full = figures(plan, model, char, limits, ref=ref, max_groups=max_groups, starts=starts)
-    out.update({k: v for k, v in full.items() if k not in ("fields", "pose_groups")})
+    if full:
+        fig = figures(plan, model, char, limits, ref=ref, max_groups=max_groups, starts=starts)
+        out.update({k: v for k, v in fig.items() if k not in ("fields", "pose_groups")})
     cal = None if w.calibrated is None else w.calibrated
     out["sizes"] = []
     for n in sizes:
-        f = grid_subset(char, n)
-        tab = None if cal is None else synthetic_compensation(char, cal)
-        out["sizes"].append(figures(plan_fields(char, f, tab), model, char, limits, ref=ref,
-                                    max_groups=max_groups, starts=starts))
+        for seed in seeds:
+            f = grid_subset(char, n, seed)
+            tab = None if cal is None else synthetic_compensation(char, cal)
+            fig = figures(plan_fields(char, f, tab), model, char, limits, ref=ref,
+                          max_groups=max_groups, starts=starts)
+            out["sizes"].append({"subset_seed": seed, **fig})
     return out
 
 
@@ -393,12 +416,17 @@ def main(argv: list[str] | None = None) -> int:
                    help="largest pose-group count LKH is given (its matrix is ~(G+2)^2)")
     p.add_argument("--starts", type=int, default=8,
                    help="random starts of the fallback reference")
+    p.add_argument("--subset-seeds", default="7",
+                   help="comma-separated seeds of the --sizes grid subsets (7: the benchmark's)")
+    p.add_argument("--no-full", action="store_true",
+                   help="skip the sequence file's own figures (the --sizes subsets only)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args(argv)
     sizes = tuple(int(v) for v in args.sizes.split(",") if v.strip())
+    seeds = tuple(int(v) for v in args.subset_seeds.split(",") if v.strip())
     r = run(args.sequence, args.track, args.cartesian, sizes, not args.no_reference,
-            args.reference_max_groups, args.starts)
-    if args.json:
+            args.reference_max_groups, args.starts, seeds, not args.no_full)
+    if args.json or args.no_full:
         print(json.dumps(r))
     else:
         print(f"{r['time_model']}: "
