@@ -18,6 +18,9 @@ from typing import Any
 from bsdf_instrument.view.data import Incidence
 
 PANELS = ("status", "bsdf", "orientation", "notices", "metadata", "values")
+#: rows the values table keeps (the latest points): a 100 000-point run's table would be ~10⁶
+#: DOM nodes; every value is in ``bsdf-bench export``
+MAX_VALUE_ROWS = 1000
 #: significant digits of the BSDF in the values table (σ: 2)
 BSDF_DIGITS = 4
 #: distinct colours (Okabe–Ito, colour-blind safe, then extra) and markers: series k takes
@@ -83,7 +86,8 @@ def _orientation_figures() -> list[Any]:
     return [p, q]
 
 
-def build_page(incidences: list[Incidence], *, interval_s: float, run_label: str) -> str:
+def build_page(incidences: list[Incidence], *, interval_s: float, run_label: str,
+               max_rows: int = MAX_VALUE_ROWS) -> str:
     """The whole page (HTML with BokehJS inline): no request leaves the server it came from."""
     from bokeh.embed import components
     from bokeh.layouts import column, gridplot
@@ -99,7 +103,8 @@ def build_page(incidences: list[Incidence], *, interval_s: float, run_label: str
     script, (bsdf_div, orient_div) = components((bsdf, orient))
     config = {"interval_ms": max(int(interval_s * 1000), 100), "styles": styles(incidences),
               "incidences": [i.key for i in incidences], "other": OTHER,
-              "bsdf_digits": BSDF_DIGITS, "colours": COLOURS, "markers": MARKERS}
+              "bsdf_digits": BSDF_DIGITS, "colours": COLOURS, "markers": MARKERS,
+              "max_rows": max(int(max_rows), 1)}
     body = _TEMPLATE.format(
         title=html.escape(run_label), resources=INLINE.render(), script=script,
         bsdf=bsdf_div, orientation=orient_div, config=json.dumps(config).replace("</", "<\\/"),
@@ -143,6 +148,7 @@ points <b id="npoints">0</b>; <span id="ended"></span></p>
 <section id="values"><h2>Values (BSDF to 4 significant digits, σ to 2)</h2>
 <table id="values-table"><thead><tr><th>phase</th><th>field</th><th>θi</th><th>φi</th>
 <th>θs</th><th>φs</th><th>BSDF (sr⁻¹)</th><th>σ</th></tr></thead><tbody></tbody></table>
+<p id="values-note"></p>
 </section>
 <script id="view-config" type="application/json">{config}</script>
 {script}
@@ -206,6 +212,10 @@ _POLL_JS = r"""
       cell(row, fmtG(p.bsdf, config.bsdf_digits)).className = 'bsdf';
       cell(row, fmtG(p.bsdf_std, 2)).className = 'bsdf-std';
     });
+    const cap = config.max_rows, total = pointsHave + points.length;
+    while (tbody.rows.length > cap) tbody.deleteRow(0);
+    el('values-note').textContent = total > cap
+      ? `the latest ${cap} of ${total} points; bsdf-bench export writes them all` : '';
     Object.keys(grouped).forEach(function (key) {
       const src = model('bsdf:' + key);
       if (src) { src.stream(grouped[key]); plotted += grouped[key].x.length; }

@@ -28,7 +28,8 @@ def browser(tmp_path: Path) -> Iterator[Browser]:
 
 @pytest.fixture
 def serve() -> Iterator[Callable[..., Any]]:
-    """``serve(run_dir, interval_s=0.2)`` → a started ViewServer (stopped after the test)."""
+    """``serve(run_dir, interval_s=0.2, page_kw=None)`` → a started ViewServer (stopped after
+    the test); ``page_kw`` goes to ``build_page``."""
     pytest.importorskip("bokeh", reason="the view needs bokeh: pip install '.[view]'")
     from bsdf_instrument.view.data import RunFollower
     from bsdf_instrument.view.page import build_page
@@ -36,10 +37,12 @@ def serve() -> Iterator[Callable[..., Any]]:
 
     started: list[Any] = []
 
-    def start(run_dir: Path, interval_s: float = 0.2, **kw: Any) -> Any:
+    def start(run_dir: Path, interval_s: float = 0.2, page_kw: dict[str, Any] | None = None,
+              **kw: Any) -> Any:
         follower = RunFollower(run_dir)
         server = ViewServer(follower, build_page(follower.incidences, interval_s=interval_s,
-                                                 run_label=run_dir.name), **kw)
+                                                 run_label=run_dir.name, **(page_kw or {})),
+                            **kw)
         server.start()
         started.append(server)
         return server

@@ -87,6 +87,24 @@ def test_page_loads_offline_with_its_panels(demo_run: Path, serve, browser: Brow
     _local_only(browser, server.port)
 
 
+def test_the_values_table_keeps_the_latest_rows_and_says_so(  # type: ignore[no-untyped-def]
+        demo_run: Path, serve, browser: Browser) -> None:
+    """A run with more points than the table keeps (``max_rows``): the latest points in
+    storage order, a note with the count, and the plots still have every point."""
+    from bsdf_instrument.store import RunStore
+
+    server = serve(demo_run, page_kw={"max_rows": 5})
+    browser.open(server.url())
+    browser.wait_for(READY + " && document.body.dataset.points === '16'")
+    shown = [(phase, field) for phase, field, _ in browser.js(VALUES_JS)]
+    with RunStore.open(demo_run, read_only=True) as store:
+        stored, _ = store.points_after(0)
+    assert shown == [(p.phase, p.field_index) for p in stored][-5:]
+    assert browser.js("document.getElementById('values-note').textContent") == (
+        "the latest 5 of 16 points; bsdf-bench export writes them all")
+    assert browser.js("document.body.dataset.plotted") == "16"
+
+
 def test_a_fault_injected_mid_run_shows_as_it_happens(tmp_path: Path, serve,  # type: ignore[no-untyped-def]
                                                       browser: Browser) -> None:
     from tests.reliability.helpers import ScriptedInjector
