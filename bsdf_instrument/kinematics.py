@@ -542,33 +542,50 @@ def on_branch_one(model: ArmModel, R: Arr, p: Arr, branch_index: int, current: A
     return np.array(cand), True
 
 
-def forward_one(model: ArmModel, q: Sequence[float]) -> tuple[tuple[float, ...],
-                                                              tuple[float, float, float]]:
-    """:func:`forward` for one joint vector in float arithmetic (the same column-by-column
-    composition, operation for operation): ``(R row-major (9,), p (3,))``. The one-move
-    paths (:func:`on_branch_one`'s verification, three per simulated move) pay ~10 µs here
-    against ~150 µs for numpy's per-call overhead on (6,) arrays."""
-    d, a, alpha, off = model.d, model.a, model.alpha, model.theta_offset
-    X = Y = Z = (0.0, 0.0, 0.0)
-    px = py = pz = 0.0
-    for i in range(6):
-        th = q[i] + off[i]
-        c, s = math.cos(th), math.sin(th)
+Vec = tuple[float, float, float]
+
+
+@lru_cache(maxsize=64)
+def _twists(model: ArmModel) -> tuple[tuple[float, float] | None, ...]:
+    """(cos α, sin α) of each link, None where α = 0 (cached per model)."""
+    return tuple(None if al == 0.0 else (math.cos(al), math.sin(al)) for al in model.alpha)
+
+
+def frames_one(model: ArmModel, q: Sequence[float]) -> list[tuple[Vec, Vec, Vec, Vec]]:
+    """The frames after each link for one joint vector, (X, Y, Z axes, origin) in the base
+    frame, in float arithmetic: :func:`forward`'s column-by-column composition step for step
+    (its last frame is ``forward``'s pose bit for bit, the others :func:`joint_frames`' to
+    rounding). The one-pose paths pay ~10 µs here against ~150 µs of numpy per-call overhead
+    on (6,) arrays: :func:`on_branch_one`'s verification (three per simulated move) and the
+    twin arm's gravity torques and true pose."""
+    out: list[tuple[Vec, Vec, Vec, Vec]] = []
+    cos, sin = math.cos, math.sin
+    x0 = x1 = x2 = y0 = y1 = y2 = z0 = z1 = z2 = p0 = p1 = p2 = 0.0
+    for i, (th0, di, ai, tw) in enumerate(zip(model.theta_offset, model.d, model.a,
+                                               _twists(model), strict=True)):
+        th = q[i] + th0
+        c, s = cos(th), sin(th)
         if i == 0:  # the base frame is the identity
-            X, Y, Z = (c, s, 0.0), (-s, c, 0.0), (0.0, 0.0, 1.0)
-            px, py, pz = a[0] * c + d[0] * 0.0, a[0] * s + d[0] * 0.0, a[0] * 0.0 + d[0] * 1.0
+            x0, x1, x2, y0, y1, y2, z0, z1, z2 = c, s, 0.0, -s, c, 0.0, 0.0, 0.0, 1.0
+            p0, p1, p2 = ai * x0 + di * z0, ai * x1 + di * z1, ai * x2 + di * z2
         else:
-            X, Y = ((X[0] * c + Y[0] * s, X[1] * c + Y[1] * s, X[2] * c + Y[2] * s),
-                    (Y[0] * c - X[0] * s, Y[1] * c - X[1] * s, Y[2] * c - X[2] * s))
-            px = px + d[i] * Z[0] + a[i] * X[0]
-            py = py + d[i] * Z[1] + a[i] * X[1]
-            pz = pz + d[i] * Z[2] + a[i] * X[2]
-        al = alpha[i]
-        if al != 0.0:
-            ca, sa = math.cos(al), math.sin(al)
-            Y, Z = ((Y[0] * ca + Z[0] * sa, Y[1] * ca + Z[1] * sa, Y[2] * ca + Z[2] * sa),
-                    (Z[0] * ca - Y[0] * sa, Z[1] * ca - Y[1] * sa, Z[2] * ca - Y[2] * sa))
-    return (X[0], Y[0], Z[0], X[1], Y[1], Z[1], X[2], Y[2], Z[2]), (px, py, pz)
+            x0, x1, x2, y0, y1, y2 = (x0 * c + y0 * s, x1 * c + y1 * s, x2 * c + y2 * s,
+                                      y0 * c - x0 * s, y1 * c - x1 * s, y2 * c - x2 * s)
+            p0, p1, p2 = (p0 + di * z0 + ai * x0, p1 + di * z1 + ai * x1,
+                          p2 + di * z2 + ai * x2)
+        if tw is not None:
+            ca, sa = tw
+            y0, y1, y2, z0, z1, z2 = (y0 * ca + z0 * sa, y1 * ca + z1 * sa, y2 * ca + z2 * sa,
+                                      z0 * ca - y0 * sa, z1 * ca - y1 * sa, z2 * ca - y2 * sa)
+        out.append(((x0, x1, x2), (y0, y1, y2), (z0, z1, z2), (p0, p1, p2)))
+    return out
+
+
+def forward_one(model: ArmModel, q: Sequence[float]) -> tuple[tuple[float, ...], Vec]:
+    """:func:`forward` for one joint vector (the last of :func:`frames_one`):
+    ``(R row-major (9,), p (3,))``."""
+    X, Y, Z, p = frames_one(model, q)[-1]
+    return (X[0], Y[0], Z[0], X[1], Y[1], Z[1], X[2], Y[2], Z[2]), p
 
 
 @dataclass(frozen=True, eq=False)

@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bsdf_instrument import so3
-from bsdf_instrument.kinematics import ArmModel, ArmSetup, forward, joint_frames
+from bsdf_instrument.kinematics import ArmModel, ArmSetup, Vec, forward, frames_one, joint_frames
 from bsdf_instrument.units import ARCSEC
 
 Arr = NDArray[np.float64]
@@ -89,58 +89,11 @@ def gravity_torques(model: ArmModel, q: Arr, masses: Arr, coms: Arr, payload_kg:
             - z[..., 0] * (S[..., 1] - oi[..., 1] * W))
 
 
-Vec = tuple[float, float, float]
-
-
-@dataclass(frozen=True)
-class _Chain:
-    """One arm's DH parameters as Python floats (cos and sin of each twist precomputed) for
-    the one-pose path."""
-
-    d: tuple[float, ...]
-    a: tuple[float, ...]
-    theta_offset: tuple[float, ...]
-    twist: tuple[tuple[float, float] | None, ...]  # (cos α, sin α), None where α = 0
-
-    @classmethod
-    def of(cls, model: ArmModel) -> _Chain:
-        return cls(model.d, model.a, model.theta_offset,
-                   tuple(None if al == 0.0 else (math.cos(al), math.sin(al))
-                         for al in model.alpha))
-
-    def frames(self, q: list[float]) -> list[tuple[Vec, Vec, Vec, Vec]]:
-        """The frames after each link, (X, Y, Z axes, origin) in the base frame: the steps of
-        :func:`bsdf_instrument.kinematics.forward` (column by column) in Python floats."""
-        out: list[tuple[Vec, Vec, Vec, Vec]] = []
-        cos, sin = math.cos, math.sin
-        # the base frame is the identity: X = (1, 0, 0), Y = (0, 1, 0), Z = (0, 0, 1), p = 0
-        x0 = x1 = x2 = y0 = y1 = y2 = z0 = z1 = z2 = p0 = p1 = p2 = 0.0
-        for i, (th0, di, ai, tw) in enumerate(zip(self.theta_offset, self.d, self.a,
-                                                   self.twist, strict=True)):
-            th = q[i] + th0
-            c, s = cos(th), sin(th)
-            if i == 0:
-                x0, x1, x2, y0, y1, y2, z0, z1, z2 = c, s, 0.0, -s, c, 0.0, 0.0, 0.0, 1.0
-                p0, p1, p2 = ai * x0 + di * z0, ai * x1 + di * z1, ai * x2 + di * z2
-            else:
-                x0, x1, x2, y0, y1, y2 = (x0 * c + y0 * s, x1 * c + y1 * s, x2 * c + y2 * s,
-                                          y0 * c - x0 * s, y1 * c - x1 * s, y2 * c - x2 * s)
-                p0, p1, p2 = (p0 + di * z0 + ai * x0, p1 + di * z1 + ai * x1,
-                              p2 + di * z2 + ai * x2)
-            if tw is not None:
-                ca, sa = tw
-                y0, y1, y2, z0, z1, z2 = (y0 * ca + z0 * sa, y1 * ca + z1 * sa,
-                                          y2 * ca + z2 * sa, z0 * ca - y0 * sa,
-                                          z1 * ca - y1 * sa, z2 * ca - y2 * sa)
-            out.append(((x0, x1, x2), (y0, y1, y2), (z0, z1, z2), (p0, p1, p2)))
-        return out
-
-
-def _gravity_torques_1(chain: _Chain, q: list[float], weights: tuple[float, ...],
+def _gravity_torques_1(model: ArmModel, q: list[float], weights: tuple[float, ...],
                        coms: tuple[Vec, ...]) -> list[float]:
     """:func:`gravity_torques` of one joint vector in Python floats: ``weights`` (7, N) and
     ``coms`` (7, in the frame each body rides in: links 1–6, then the payload on frame 6)."""
-    F = chain.frames(q)
+    F = frames_one(model, q)
     # the bodies' weighted centres w_k·p_k, p_k = o + X·cx + Y·cy + Z·cz in the base frame
     # (x, y only), links 1–6 on frames 1–6, the payload on frame 6
     wp = [((o[0] + (X[0] * cx + Y[0] * cy + Z[0] * cz)) * w,
@@ -335,15 +288,15 @@ class ArmErrorModel:
 
     # -- one move in Python floats --------------------------------------------------------------
     @cached_property
-    def _one(self) -> tuple[_Chain, _Chain, tuple[float, ...], tuple[Vec, ...],
+    def _one(self) -> tuple[ArmModel, ArmModel, tuple[float, ...], tuple[Vec, ...],
                             tuple[float, ...], list[list[float]], list[float]]:
-        """The constants of :meth:`actual_one`: the nominal and true chains, the bodies'
+        """The constants of :meth:`actual_one`: the nominal and true arms, the bodies'
         weights and centres of mass (links, then the payload), the compliance, the base."""
         s = self.setup
         weights = tuple((np.concatenate([self.masses, [s.payload_kg]]) * G).tolist())
         coms = tuple(tuple(c) for c in np.vstack([np.asarray(self.coms, float),
                                                   np.asarray(s.payload_cog_m, float)]).tolist())
-        return (_Chain.of(s.model), _Chain.of(self.true_model), weights, coms,
+        return (s.model, self.true_model, weights, coms,
                 tuple(np.asarray(self.compliance_rad_per_nm, float).tolist()),
                 np.asarray(s.base_in_s1_rotation, float).tolist(),
                 np.asarray(s.base_in_s1_origin, float).tolist())
@@ -356,7 +309,7 @@ class ArmErrorModel:
         nominal, true, weights, coms, comp, Rb, ob = self._one
         qc = [float(x) for x in q]
         tau = _gravity_torques_1(nominal, qc, weights, coms)
-        X, Y, Z, p = true.frames([qc[i] + tau[i] * comp[i] for i in range(6)])[-1]
+        X, Y, Z, p = frames_one(true, [qc[i] + tau[i] * comp[i] for i in range(6)])[-1]
         # R = Rb·[X Y Z], t = Rb·p + ob
         R = [[r[0] * C[0] + r[1] * C[1] + r[2] * C[2] for C in (X, Y, Z)] for r in Rb]
         t = [r[0] * p[0] + r[1] * p[1] + r[2] * p[2] + o for r, o in zip(Rb, ob, strict=True)]

@@ -11,8 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bsdf_instrument import so3
-from bsdf_instrument.kinematics import forward, joint_frames
-from sim.twin.arm import ArmErrorModel, _Chain, _gravity_torques_1, gravity_torques
+from bsdf_instrument.kinematics import forward, frames_one, joint_frames
+from sim.twin.arm import ArmErrorModel, _gravity_torques_1, gravity_torques
 from sim.twin.physics import Twin
 from sim.twin.profile import shipped_profiles
 
@@ -78,7 +78,7 @@ def test_scalar_frames_and_torques_are_the_vectorised_ones(tilted: ArmErrorModel
     steps), the torques ``gravity_torques``, on the perturbed arm (every twist non-zero)."""
     arm, setup = tilted, tilted.setup
     for model in (setup.model, arm.true_model):
-        frames = _Chain.of(model).frames(q.tolist())
+        frames = frames_one(model, q.tolist())
         F = joint_frames(model, q)
         for i, (X, Y, Z, o) in enumerate(frames):
             np.testing.assert_allclose(np.column_stack([X, Y, Z]), F[i + 1, :3, :3],
