@@ -28,13 +28,8 @@ _DEGENERATE_FIT = 1e-3
 
 
 def _frozen(a: ArrayLike, shape: tuple[int, ...], what: str) -> np.ndarray:
-    arr = np.array(a, dtype=float)
-    if arr.shape != shape:
-        raise ValueError(f"{what} must have shape {shape}, got {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{what} must be finite, got {arr.tolist()}")
-    arr.setflags(write=False)
-    return arr
+    """A read-only float copy of ``a``, refused unless of ``shape`` and finite."""
+    return _frozen_rows(a, shape, what)[0]
 
 
 def _frozen_rows(a: ArrayLike, shape: tuple[int, ...], what: str) -> tuple[np.ndarray, list[Any]]:
@@ -51,10 +46,10 @@ def _frozen_rows(a: ArrayLike, shape: tuple[int, ...], what: str) -> tuple[np.nd
     return arr, rows
 
 
-def _rotation_defect(R: np.ndarray | list[list[float]]) -> tuple[float, float]:
-    """(max |RᵀR − I|, det R) of one finite 3×3 matrix (or its rows), in Python floats: a frame
-    is built at every move, and numpy's per-call overhead is most of the cost at this size."""
-    rows = R.tolist() if isinstance(R, np.ndarray) else R
+def _rotation_defect(rows: list[list[float]]) -> tuple[float, float]:
+    """(max |RᵀR − I|, det R) of one finite 3×3 matrix given by its rows, in Python floats: a
+    frame is built at every move, and numpy's per-call overhead is most of the cost at this
+    size."""
     (a, b, c), (d, e, f), (g, h, i) = rows  # columns u = (a, d, g), v, w
     gram = (a * a + d * d + g * g - 1.0, b * b + e * e + h * h - 1.0, c * c + f * f + i * i - 1.0,
             a * b + d * e + g * h, a * c + d * f + g * i, b * c + e * f + h * i)

@@ -358,16 +358,10 @@ def inverse_on_branch_fk(model: ArmModel, R: ArrayLike, p: ArrayLike, branch_ind
     return _solve_verified(model, R, p, q6, b >> 2, (b >> 1) & 1, b & 1)
 
 
-def _verified(model: ArmModel, q: Arr, ok: NDArray[np.bool_], R: Arr, p: Arr
-              ) -> NDArray[np.bool_]:
-    """``ok`` where the forward kinematics of ``q`` reproduce the poses (1e-9 m, 1e-9)."""
-    return _verified_fk(model, q, ok, R, p)[0]
-
-
 def _verified_fk(model: ArmModel, q: Arr, ok: NDArray[np.bool_], R: Arr, p: Arr
                  ) -> tuple[NDArray[np.bool_], Arr, Arr]:
-    """:func:`_verified` with the forward kinematics it computed, of ``q`` where ``ok`` (of
-    zero joints elsewhere)."""
+    """``ok`` where the forward kinematics of ``q`` reproduce the poses (1e-9 m, 1e-9), and
+    that forward kinematics, of ``q`` where ``ok`` (of zero joints elsewhere)."""
     Rq, pq = forward(model, np.where(ok[..., None], q, 0.0))
     perr = np.linalg.norm(pq - p, axis=-1)
     rerr = np.linalg.norm(Rq - R, axis=(-2, -1))
@@ -527,7 +521,7 @@ def on_branch_one(model: ArmModel, R: Arr, p: Arr, branch_index: int, current: A
     rerr = math.sqrt(sum((a - b) ** 2 for a, b in zip(
         Rq, (r00, r01, r02, r10, r11, r12, r20, r21, r22), strict=True)))
     perr = math.sqrt((pq[0] - px) ** 2 + (pq[1] - py) ** 2 + (pq[2] - pz) ** 2)
-    if not (perr <= SOLUTION_TOL_M and rerr <= SOLUTION_TOL_RAD):  # _verified
+    if not (perr <= SOLUTION_TOL_M and rerr <= SOLUTION_TOL_RAD):  # _verified_fk
         return cur, False
     lo, hi = _limits_one(model)
     cand = []

@@ -493,11 +493,6 @@ def _path_edges(groups: _Groups, tour: Idx, forward: NDArray[np.bool_], edges: _
     return E
 
 
-def _path_cost(groups: _Groups, tour: Idx, forward: NDArray[np.bool_], edges: _Edges) -> float:
-    """The path's cost (s): its moves, the first from the start included."""
-    return float(_path_edges(groups, tour, forward, edges).sum())
-
-
 def _local_search(
     groups: _Groups, model: BenchTimeModel, tour: Idx, forward: NDArray[np.bool_],
     nbr: Idx, edges: _Edges, max_rounds: int, *, cuts: Idx | None = None,
@@ -747,7 +742,6 @@ def route_time(plan: FieldPlan, order: Idx, model: BenchTimeModel,
         return _route_time_of_joints(plan, idx, model, start, joints)
     if start is None:
         return sequence_time(plan, order, model)
-    idx = np.asarray(order, dtype=np.int64)
     R = np.concatenate([np.asarray(start[0], float)[None], plan.flange_rotation_s1[idx]])
     t = np.concatenate([np.asarray(start[1], float)[None], plan.flange_translation_s1[idx]])
     b = np.concatenate([[float(start[2])], plan.beta[idx]])

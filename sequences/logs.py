@@ -98,8 +98,6 @@ def _timestamp(_logger: object, _name: str, event_dict: MutableMapping[str, Any]
     return event_dict
 
 
-
-
 class _Output:
     """One destination of a run's records: a stream, the lowest level it takes, its renderer.
 

@@ -162,13 +162,7 @@ def _joint_profile(p: RobotParams, arm: ArmSetup, speed_scale: float
 def _joint_move_1(dq: list[float], speeds: tuple[float, ...], acc: float) -> float:
     """:func:`bsdf_instrument.timing.joint_move_time` of one finite joint step in Python
     floats: the same IEEE operations per joint, so the same bits."""
-    t = 0.0
-    for x, v in zip(dq, speeds, strict=True):
-        d = abs(x)
-        tj = 2.0 * math.sqrt(d / acc) if d < v * v / acc else d / v + v / acc
-        if tj > t:
-            t = tj
-    return t
+    return max(_trapezoid_1(x, v, acc) for x, v in zip(dq, speeds, strict=True))
 
 
 def robot_joint_move_s(p: RobotParams, arm: ArmSetup, dq: ArrayLike, moved: bool = True,
