@@ -121,13 +121,14 @@ class CompensationTable:
         return base @ exp_map(omega), np.einsum("qk,qki->qi", w, self.t_corr[idx])
 
     def neighbours(self, fields: ArrayLike, method: str = "nearest", k: int = 4,
-                   power: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
-        """The calibrated fields :meth:`lookup` blends for ``fields (Q, 4)`` and their weights:
-        ``(idx, w)``, ``(Q, kk)`` each (nearest: one column of weight 1)."""
+                   power: float = 2.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The calibrated fields :meth:`lookup` blends for ``fields (Q, 4)``, their weights and
+        key distances: ``(idx, w, dist)``, ``(Q, kk)`` each, nearest first (nearest: one
+        column of weight 1)."""
         if method not in _METHODS:
             raise ValueError(f"unknown lookup method {method!r}; choose 'nearest' or 'idw'")
         dist, idx = self._query(field_keys(fields).reshape(-1, 6), method, k)
-        return idx, blend_weights(dist, method, power)
+        return idx, blend_weights(dist, method, power), dist
 
     def key_distance(self, fields: ArrayLike) -> np.ndarray:
         """Key distance ``(Q,)`` of ``fields (Q, 4)`` to their nearest calibrated field."""

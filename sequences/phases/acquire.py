@@ -68,7 +68,7 @@ from bsdf_instrument.timing import (
     robot_path_times,
     stage_move_time,
 )
-from bsdf_instrument.uncertainty import point_budget
+from bsdf_instrument.uncertainty import ANGLE_LAMBERTIAN, ANGLE_MEASURED, point_budget
 from bsdf_instrument.units import ARCSEC
 from drivers.errors import CalibrationError, ConfigurationError
 from sequences import lazy
@@ -273,16 +273,16 @@ def neighbour_error_rad(table: Any, fields: np.ndarray, method: str = "nearest",
     if table is None or len(table) < 2:
         return np.zeros(len(f)), 0.0
     angles, dists, loo_idx, loo_w = table.leave_one_out_neighbours(method)
-    key_d = table.key_distance(f)
     if rotations is not None and table_rotations is not None:
         loo_terms = np.column_stack([pose_reach(table_rotations, table_rotations, loo_idx, loo_w),
                                      dists**2])
         coef = variance_coefficients(angles, loo_terms, floor_rad)
-        idx, w = table.neighbours(f, method)
+        idx, w, dist = table.neighbours(f, method)
+        key_d = dist[:, 0]  # the nearest calibrated field's, whatever the method blends
         var = np.column_stack([pose_reach(rotations, table_rotations, idx, w), key_d**2]) @ coef
         return np.sqrt(np.maximum(var, 0.0)), float(math.sqrt(coef[0]))
     rate = distance_rate(angles, dists, floor_rad)
-    return (rate * key_d, rate) if rate > 0.0 else (np.zeros(len(f)), 0.0)
+    return (rate * table.key_distance(f), rate) if rate > 0.0 else (np.zeros(len(f)), 0.0)
 
 
 def table_rotations(char: Any, table: Any) -> np.ndarray | None:
@@ -330,7 +330,7 @@ def field_angle_errors(ctx: RunContext, table: Any, plan: FieldPlan, fields: np.
         control0 = model_control_rad(table)
         sigma = np.asarray(table.metadata.get("prediction_sigma_rad", np.zeros(len(table))),
                            float)
-        idx, _ = table.neighbours(f, "nearest")
+        idx, _, _ = table.neighbours(f, "nearest")
         extra = sigma[idx[:, 0]] if sigma.size == len(table) else np.zeros(len(f))
     else:
         extra, rate = neighbour_error_rad(
@@ -612,8 +612,6 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
     errs = field_angle_errors(ctx, table, plan, fields, method)
     control0, charac, rate = errs.control0, errs.charac, errs.rate
     control, d_angle = errs.control, errs.d_angle
-    rel_angle = np.asarray(lambertian_relative_error(fields[:, 0], fields[:, 2], d_angle,
-                                                     d_angle), float) * np.ones(len(fields))
     done = set(ctx.store.done_indices(phase.key, fields))  # each point matched to its field
     todo = [i for i in range(len(fields)) if i not in done]
     ctx.summary.setdefault("points_planned", {})[phase.key] = len(fields)
@@ -658,7 +656,7 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
     twin = ctx.twin
     # per-field values as Python floats once: indexing numpy arrays per point costs more
     angles, betas = fields.tolist(), plan.beta.tolist()
-    controls, rel_angles, d_angles = control.tolist(), rel_angle.tolist(), d_angle.tolist()
+    controls, d_angles = control.tolist(), d_angle.tolist()
     bar = ctx.progress(phase.key, len(fields), len(done))
     loop_start = time.perf_counter()
     overlap = np.zeros(visit.size, dtype=bool)  # moves robot and stage make together
@@ -686,7 +684,7 @@ def run(ctx: RunContext, phase: PhaseRef) -> None:
                      "twin time" if twin is not None else "bench time")
     try:
         _acquire_points(ctx, phase, plan, visit, source, samples, angles, betas,
-                        controls, rel_angles, d_angles, bar, loop=loop, sigma_t=control0,
+                        controls, d_angles, bar, loop=loop, sigma_t=control0,
                         charac=charac)
     finally:
         if guard is not None:
@@ -709,8 +707,8 @@ def _verified(vp: Any, plan: FieldPlan, visit: np.ndarray) -> bool:
 
 def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np.ndarray,
                     source: SourceReference, samples: int, angles: list[Any],
-                    betas: list[float], controls: list[float], rel_angles: list[float],
-                    d_angles: list[float], bar: Any, *,
+                    betas: list[float], controls: list[float], d_angles: list[float],
+                    bar: Any, *,
                     loop: closed_loop.LoopSettings | None = None, sigma_t: float = 0.0,
                     charac: float = 0.0) -> None:
     """Per field in visiting order: move (command k of the guard's verified plan), with
@@ -748,8 +746,6 @@ def _acquire_points(ctx: RunContext, phase: PhaseRef, plan: FieldPlan, visit: np
                     achieved = tuple(float(a) for a in achieved_angles(
                         char, res.measured_rotation_s0, betas[i]))
                 d_angles[i] = float(angle_error(control_i, charac))
-                rel_angles[i] = float(lambertian_relative_error(th_i, th_s, d_angles[i],
-                                                                d_angles[i]))
                 cl = ctx.summary["closed_loop"]
                 cl["fields"] += 1
                 cl["within"] += int(res.within)
@@ -842,8 +838,6 @@ class ProfileSlope:
     def sensitivity(self, field: list[float], signal: float) -> tuple[float, str]:
         """(|∂ln BSDF/∂θ| in rad⁻¹, how it was found) for the point of ``field`` whose BSDF is
         proportional to ``signal`` along its series (S_scat/S_src: θi, Ω_det are constant)."""
-        from bsdf_instrument.uncertainty import ANGLE_LAMBERTIAN, ANGLE_MEASURED
-
         th_i, ph_i, th_s, ph_s = field
         key = (th_i, ph_i, ph_s)
         prev = self.last.get(key)

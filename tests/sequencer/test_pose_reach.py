@@ -60,7 +60,7 @@ def test_blend_weights_are_the_lookups() -> None:
     ang = rng.uniform(-1e-3, 1e-3, 30)
     table = CompensationTable(f, exp_map(np.outer(ang, [0, 0, 1])), np.zeros((30, 3)))
     q = np.radians([[22.0, 0.0, 31.0, 180.0]])
-    idx, w = table.neighbours(q, "idw")
+    idx, w, _ = table.neighbours(q, "idw")
     R, _, _ = table.lookup(q, method="idw")
     assert np.allclose(w.sum(axis=1), 1.0)
     assert float(Rotation.from_matrix(R[0]).as_rotvec()[2]) == pytest.approx(
@@ -103,7 +103,7 @@ def test_the_acquire_phase_charges_the_reach_in_pose_not_in_key() -> None:
                                       Rotation.from_matrix(poses).as_rotvec()))
     table = CompensationTable(f, r_corr, np.zeros((n, 3)))
     q = f[:1] + np.radians([[0.0, 0.0, 2.0, 0.0]])
-    idx, _ = table.neighbours(np.vstack([q, q]), "nearest")
+    idx, _, _ = table.neighbours(np.vstack([q, q]), "nearest")
     same = poses[idx[0, 0]]
     away = same @ exp_map(np.array([0.0, np.radians(5.0), 0.0]))
     extra, rate = neighbour_error_rad(table, np.vstack([q, q]), "nearest",
