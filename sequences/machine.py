@@ -37,14 +37,19 @@ from typing import TYPE_CHECKING, Any
 from drivers.clock import Clock
 from drivers.errors import BenchError
 from drivers.interfaces import Instrument
+from sequences import lazy
 from sequences.faults import OperatorNeeded
 from sequences.phases.context import Aborted, PhaseRef, PhaseStep, RunContext
 from sequences.progress import ProgressBar
 
-# transitions and the run's logging (structlog, the store) are imported by the Sequencer's
-# methods: phase_refs and the tables serve the preflight (`run --dry-run`) without them
+# transitions is imported by the Sequencer, the run's logging (structlog) on first use:
+# phase_refs and the tables serve the preflight (`run --dry-run`) without them
 if TYPE_CHECKING:
     from transitions import EventData
+
+    from sequences import logs
+else:
+    logs = lazy.module("sequences.logs")
 
 logging.getLogger("transitions").setLevel(logging.WARNING)
 
@@ -175,8 +180,6 @@ class Sequencer:
     ) -> None:
         from transitions import Machine
 
-        from sequences import logs
-
         self.bench = bench
         self.sequence = sequence
         self.store = store
@@ -237,8 +240,6 @@ class Sequencer:
         self._abort.set()
         self._wake.set()
         if self.state not in ("idle", "safing", *OUTCOMES):
-            from sequences import logs
-
             logs.start_thread(self._stop_motion, name="abort-stop")
 
     # --- used by phases ----------------------------------------------------------------------
@@ -270,8 +271,6 @@ class Sequencer:
         """Run every phase in order; returns the final state (finished, aborted or faulted)."""
         if self.state != "idle":
             raise RuntimeError(f"a sequencer runs once; it is {self.state}")
-        from sequences import logs
-
         try:
             self.checkpoint()
             self.model.trigger("connect")
@@ -444,8 +443,6 @@ class Sequencer:
 
     # --- instruments -------------------------------------------------------------------------
     def _connect_instruments(self) -> None:
-        from sequences import logs
-
         for role, inst in self.instruments.items():
             self.checkpoint()
             with logs.bound(instrument=role):
@@ -479,8 +476,6 @@ class Sequencer:
     def _safe_instruments(self) -> list[str]:
         """Stop robot and stage and leave every instrument safe; never raises. Returns the
         roles safed without an error (those not connected count: they cannot move)."""
-        from sequences import logs
-
         self.log.info("safing_started", outcome=self.model.outcome)
         roles = [r for r in _SAFING_ORDER if r in self.instruments]
         roles += [r for r in self.instruments if r not in roles]

@@ -22,15 +22,19 @@ from typing import IO, TYPE_CHECKING, Any
 
 from drivers.clock import SYSTEM_CLOCK, Clock, ScaledClock
 from drivers.errors import ConfigurationError
+from sequences import lazy
 
-# The logging (structlog, the run store), the sequencer (transitions), the fault policies and
-# the instruments are imported where a run is built or executed, not here: `run --dry-run`,
+# The sequencer (transitions), the fault policies and the instruments are imported where a run
+# is built or executed, the logging (structlog) on first use, not here: `run --dry-run`,
 # `sequence check` and the facility tools need only bench_file/sequence_file/uses_twin and
 # start without them (tests/cli/test_startup_imports.py).
 if TYPE_CHECKING:
     from drivers.interfaces import Instrument
+    from sequences import logs
     from sequences.faults import FaultInjector
     from sequences.machine import Sequencer
+else:
+    logs = lazy.module("sequences.logs")
 
 DEFAULT_BENCH = "csl-config1"
 METADATA_FILE = "metadata.json"
@@ -207,8 +211,6 @@ def _metadata(bench: Any, sequence: Any, seed: int, time_scale: float | None,
 def event_recorder(store: Any) -> Callable[..., None]:
     """Fault events into the run store and log.jsonl, with the phase and field of the moment."""
     import structlog
-
-    from sequences import logs
 
     log = logs.get_logger("sequences.faults")
 
@@ -486,8 +488,6 @@ def execute(prepared: PreparedRun, *, console: IO[str] | None = sys.stderr,
 
 
 def _execute(prepared: PreparedRun, console: IO[str] | None, console_level: int) -> RunOutcome:
-    from sequences import logs
-
     store = prepared.store
     seq = prepared.sequencer
     with logs.run_logging(prepared.run_dir, store.run_id, console=console,
@@ -517,8 +517,6 @@ def _execute(prepared: PreparedRun, console: IO[str] | None, console_level: int)
 
 
 def _json_safe(d: Mapping[str, Any]) -> dict[str, Any]:
-    from sequences import logs
-
     return json.loads(json.dumps(dict(d), default=logs.json_default))
 
 
