@@ -25,6 +25,21 @@ def point(i: int, phase: str = "acquire", **kw: object) -> PointRecord:
     return PointRecord(**base)  # type: ignore[arg-type]
 
 
+def written_as(store: RunStore, version: int, *sql: str) -> Path:
+    """Close ``store`` and make its database what schema ``version`` wrote (``sql``: the
+    statements that take the later schema's additions away); its run folder."""
+    from bsdf_instrument.store import DB_NAME
+
+    run = store.run_dir
+    store.close()
+    with sqlite3.connect(run / DB_NAME) as c:
+        for statement in sql:
+            c.execute(statement)
+        c.execute("UPDATE meta SET value=? WHERE key='schema_version'", (str(version),))
+    c.close()
+    return run
+
+
 def test_run_folder_layout(store: RunStore) -> None:
     d = store.run_dir
     assert (d / "bench.yaml").read_bytes() == (FIX / "bench.yaml").read_bytes()
@@ -170,21 +185,14 @@ def test_points_carry_the_arms_joints_and_a_version_1_store_is_migrated(store: R
                                                                           ) -> None:
     """Schema 2 stores the joint vector of each point; a store written before (version 1, no
     joint columns) opens read-only as it is and is migrated in place when opened writable."""
-    from bsdf_instrument.store import DB_NAME
 
     q = (0.1, -1.2, 1.3, -0.4, 1.5, 6.5)
     assert store.add_point(point(0, joints=q))
     assert store.add_point(point(1))
     got = store.points()
     assert got[0].joints == q and got[1].joints is None
-    run = store.run_dir
-    store.close()
-    db = run / DB_NAME
-    with sqlite3.connect(db) as c:  # what version 1 wrote: no joint columns
-        for k in range(1, 7):
-            c.execute(f"ALTER TABLE points DROP COLUMN joint_{k}")
-        c.execute("UPDATE meta SET value='1' WHERE key='schema_version'")
-    c.close()
+    run = written_as(store, 1, *(f"ALTER TABLE points DROP COLUMN joint_{k}"  # no joints
+                                 for k in range(1, 7)))
     ro = RunStore.open(run, read_only=True)
     assert [p.joints for p in ro.points()] == [None, None] and ro.schema_version == 1
     ro.close()
@@ -198,7 +206,6 @@ def test_steps_stored_once_in_order_and_a_version_2_store_is_migrated(store: Run
     """Schema 3 keeps characterise's and calibrate's measurements one by one (``steps``,
     UNIQUE per phase, kind and key); a version-2 store (no such table) reads as having none
     and is migrated in place when opened writable."""
-    from bsdf_instrument.store import DB_NAME
 
     assert store.add_step("calibrate", "try", "3/0", {"row": {"error_s0_rad": [1e-5, 0, 0]}})
     assert store.add_step("calibrate", "verify", "3", {"e": np.arange(3.0)})
@@ -210,12 +217,7 @@ def test_steps_stored_once_in_order_and_a_version_2_store_is_migrated(store: Run
     assert np.array_equal(got[("verify", "3")]["e"], np.arange(3.0))
     assert list(store.steps("calibrate", "verify")) == [("verify", "3")]
     assert store.steps("acquire") == {}
-    run = store.run_dir
-    store.close()
-    with sqlite3.connect(run / DB_NAME) as c:  # what version 2 wrote: no steps table
-        c.execute("DROP TABLE steps")
-        c.execute("UPDATE meta SET value='2' WHERE key='schema_version'")
-    c.close()
+    run = written_as(store, 2, "DROP TABLE steps")  # no steps table
     ro = RunStore.open(run, read_only=True)
     assert ro.schema_version == 2 and ro.steps("calibrate") == {}
     ro.close()
@@ -230,19 +232,13 @@ def test_points_carry_achieved_angles_and_a_version_3_store_is_migrated(store: R
     """Schema 4 stores each point's achieved angles (None when nothing was measured at the
     point); a version-3 store (no such columns) reads as it is and is migrated when writable,
     its points keeping None."""
-    from bsdf_instrument.store import DB_NAME
 
     a = (0.1, 0.2, 0.3, 0.4)
     assert store.add_point(dataclasses.replace(point(0), achieved=a))
     assert store.add_point(point(1))
     assert [p.achieved for p in store.points()] == [a, None]
-    run = store.run_dir
-    store.close()
-    with sqlite3.connect(run / DB_NAME) as c:  # what version 3 wrote: no achieved columns
-        for name in ("achieved_theta_i", "achieved_phi_i", "achieved_theta_s", "achieved_phi_s"):
-            c.execute(f"ALTER TABLE points DROP COLUMN {name}")
-        c.execute("UPDATE meta SET value='3' WHERE key='schema_version'")
-    c.close()
+    run = written_as(store, 3, *(f"ALTER TABLE points DROP COLUMN achieved_{name}"  # none
+                                 for name in ("theta_i", "phi_i", "theta_s", "phi_s")))
     ro = RunStore.open(run, read_only=True)
     assert ro.schema_version == 3 and [p.achieved for p in ro.points()] == [None, None]
     ro.close()
@@ -257,7 +253,6 @@ def test_points_carry_their_budget_and_a_version_4_store_is_migrated(store: RunS
     """Schema 5 stores each point's uncertainty budget (JSON) and reads it back whole; a
     version-4 store (no budget column) reads as it is, its points without a budget, and is
     migrated when writable."""
-    from bsdf_instrument.store import DB_NAME
     from bsdf_instrument.uncertainty import point_budget
 
     b = point_budget(s_meas=1e-7, u_meas=1e-11, s_dark=5e-13, u_dark=1e-14, s_src=1e-4,
@@ -270,12 +265,7 @@ def test_points_carry_their_budget_and_a_version_4_store_is_migrated(store: RunS
     got = store.points()
     assert got[0].budget == b and got[1].budget is None
     assert got[0].budget.u_c == pytest.approx(got[0].bsdf_std, rel=1e-12)
-    run = store.run_dir
-    store.close()
-    with sqlite3.connect(run / DB_NAME) as c:  # what version 4 wrote: no budget column
-        c.execute("ALTER TABLE points DROP COLUMN budget")
-        c.execute("UPDATE meta SET value='4' WHERE key='schema_version'")
-    c.close()
+    run = written_as(store, 4, "ALTER TABLE points DROP COLUMN budget")  # no budget
     ro = RunStore.open(run, read_only=True)
     assert ro.schema_version == 4 and [p.budget for p in ro.points()] == [None, None]
     ro.close()
