@@ -60,8 +60,9 @@ def bsdf_uncertainty(
     """Eq. 1 with its 1σ: relative signal noises and the error model's relative angle term
     (a fraction, e.g. from eq. 5) combined in quadrature. Returns ``(bsdf, std)``.
 
-    Plain Python numbers take a scalar path (``math``, same checks, same formulas): the
-    acquire phase calls this once per point."""
+    Plain Python numbers take a scalar path (``math``, same checks, same formulas). The
+    acquire phase states each point's budget instead
+    (:func:`bsdf_instrument.uncertainty.point_budget`)."""
     args = (s_scat, s_scat_std, s_src, s_src_std, omega_det, theta_i, rel_angle_error)
     if all(type(a) is float or type(a) is int for a in args):
         return _bsdf_uncertainty_scalar(*(float(a) for a in args))
